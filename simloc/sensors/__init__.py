@@ -1,0 +1,10 @@
+"""Sensor models, looked up by name: `get_sensor("kinect_v1", noise_scale=2.0)`.
+
+A new model is one new module here with a class decorated `@SENSORS.register("name")`,
+imported below.
+"""
+
+from simloc.sensors.base import SENSORS, FrameContext, SensorModel, get_sensor, sensor_names
+from simloc.sensors import ideal as _ideal  # noqa: F401  (registers "ideal")
+
+__all__ = ["SENSORS", "FrameContext", "SensorModel", "get_sensor", "sensor_names"]
