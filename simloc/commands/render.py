@@ -1,0 +1,78 @@
+"""simloc render: synthetic RGB-D sequences in the 7-Scenes layout."""
+
+from __future__ import annotations
+
+import json
+
+from simloc.errors import SimlocError
+from simloc.render import RIGS, RenderConfig, render_dataset
+from simloc.sensors import sensor_names
+
+NAME = "render"
+ORDER = 10
+HELP = "render a synthetic RGB-D dataset in the 7-Scenes layout"
+DESCRIPTION = (
+    "Render sequences of a scene along handheld-like trajectories and write them in the 7-Scenes layout. "
+    "--frames is the total over all sequences; --sequences K sequences are made, --test-sequences M of "
+    "them are listed in TestSplit.txt (default: the scene's split, 6 sequences with 2 for testing for room)."
+)
+
+
+def _shard(text: str):
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise SimlocError(f"--shard expects I/N such as 2/4, got {text!r}") from None
+    return i, n
+
+
+def _param(text: str):
+    if "=" not in text:
+        raise SimlocError(f"--sensor-param expects KEY=VALUE, got {text!r}")
+    k, v = text.split("=", 1)
+    try:
+        return k, json.loads(v)
+    except json.JSONDecodeError:
+        return k, v
+
+
+def add_arguments(p):
+    p.add_argument("--scene", default="room", help="shipped scene name (see `simloc scenes`) or path to a .toml scene file")
+    p.add_argument("--frames", type=int, default=None, help="total frames over all sequences (default: the scene's)")
+    p.add_argument("--out", default=None, help="output folder (default: data/<scene>)")
+    p.add_argument("--sensor", default="ideal", help=f"sensor model: {', '.join(sensor_names())}")
+    p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
+                   help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
+    p.add_argument("--seed", type=int, default=0, help="seed of trajectories and sensor noise")
+    p.add_argument("--sequences", type=int, default=None, help="number of sequences in all (default: the scene's)")
+    p.add_argument("--test-sequences", type=int, default=None, help="how many of them go to TestSplit.txt")
+    p.add_argument("--width", type=int, default=640, help="image width, px")
+    p.add_argument("--height", type=int, default=480, help="image height, px")
+    p.add_argument("--focal", type=float, default=None,
+                   help="depth camera focal length, px (default 585 at 640 px width, scaled with --width)")
+    p.add_argument("--rig", choices=RIGS, default="registered",
+                   help="registered: one camera for colour and depth; 7scenes: colour f=525 camera 2.5 cm beside the depth camera")
+    p.add_argument("--workers", type=int, default=0, help="render processes (0 = one per core)")
+    p.add_argument("--shard", type=str, default="1/1", help="render only share I of N of the sequences")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset in --out")
+    p.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                   help="headless GL platform (default: $PYOPENGL_PLATFORM, else osmesa)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    if args.resume and args.force:
+        raise SimlocError("--resume and --force exclude each other")
+    cfg = RenderConfig(
+        scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
+        sensor_params=dict(_param(t) for t in args.sensor_param), seed=args.seed, sequences=args.sequences,
+        test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
+        workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
+        rig=args.rig, progress=not args.no_progress,
+    )
+    s = render_dataset(cfg)
+    print(f"wrote {s['out']}: {s['rendered']} frames rendered"
+          + (f", {s['skipped']} already there" if s["skipped"] else "")
+          + (f" in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s, {s['workers']} workers)" if s["rendered"] else ""))
+    return 0
