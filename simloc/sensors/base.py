@@ -22,6 +22,9 @@ class FrameContext:
     T_world_cam: (4, 4) camera-to-world pose of this frame (OpenCV), or None.
     T_world_cam_prev: pose of the previous frame of the sequence, or None (first frame).
     fps: frame rate of the sequence, Hz.
+    seed, sequence, frame_index: the dataset seed, sequence number and 0-based frame number,
+    or None. Slow effects that must not depend on rendering order (exposure and white-balance
+    drift of kinect_v1's colour camera) are derived from them; they are off when these are None.
     """
 
     K_depth: np.ndarray
@@ -29,6 +32,9 @@ class FrameContext:
     T_world_cam: np.ndarray | None = None
     T_world_cam_prev: np.ndarray | None = None
     fps: float = 30.0
+    seed: int | None = None
+    sequence: int | None = None
+    frame_index: int | None = None
 
 
 class SensorModel:
