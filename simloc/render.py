@@ -190,6 +190,8 @@ def prepare_output(out: Path, cfg: RenderConfig, identity: dict) -> None:
                     f"--resume: {out} was rendered with different settings ({', '.join(diff)}); "
                     f"use the same options, or --force to replace it"
                 )
+            for tmp in out.glob("seq-*/.*.tmp"):  # leftovers of writes a kill interrupted
+                tmp.unlink()
         else:
             raise SimlocError(f"output folder {out} exists and is not empty; use --resume to continue it "
                               f"or --force to replace it")

@@ -1,0 +1,162 @@
+"""simloc render end to end: layout, determinism over workers, resume after a kill, shards,
+and a clear error for every bad input."""
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, run_cli
+
+from simloc.geometry import rigidity_error
+from simloc.sevenscenes import read_camera_json, read_depth_png, read_pose, read_split
+
+SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,
+         "--width", 96, "--height", 72, "--no-progress"]
+
+
+def file_bytes(root: Path) -> dict:
+    """Every file under root except manifest.json (its timestamp differs between runs)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != "manifest.json"}
+
+
+def test_layout_is_7scenes(small_dataset):
+    root = small_dataset
+    assert read_split(root / "TrainSplit.txt") == [1, 2]
+    assert read_split(root / "TestSplit.txt") == [3]
+    rig = read_camera_json(root / "camera.json")
+    assert (rig.width, rig.height) == (160, 120)
+    assert rig.depth.fx == pytest.approx(585 * 160 / 640)
+    manifest = json.loads((root / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["sensor"]["name"] == "ideal" and manifest["scene"] == "room"
+    for seq in (1, 2, 3):
+        d = root / f"seq-{seq:02d}"
+        names = sorted(p.name for p in d.iterdir())
+        poses = [n for n in names if "pose" in n]
+        assert all(n.endswith(".pose.txt") for n in poses)  # nothing else says "pose"
+        assert [int(n[6:12]) for n in poses] == list(range(40))  # contiguous from 000000
+        for n in poses:
+            assert rigidity_error(read_pose(d / n)) < 1e-8
+        raw = __import__("cv2").imread(str(d / "frame-000000.depth.png"), -1)
+        assert raw.dtype == np.uint16 and raw.shape == (120, 160)
+        depth = read_depth_png(d / "frame-000000.depth.png")
+        valid = depth[depth > 0]
+        assert valid.min() >= 0.8 and valid.max() <= 4.0  # the ideal sensor's working range
+        ideal = read_depth_png(d / "frame-000000.depth.ideal.png")
+        both = depth > 0
+        np.testing.assert_array_equal(depth[both], ideal[both])
+
+
+def test_same_seed_same_bytes_whatever_workers(tmp_path):
+    run_cli("render", *SMALL, "--out", tmp_path / "a", "--workers", 1)
+    run_cli("render", *SMALL, "--out", tmp_path / "b", "--workers", 2)
+    a, b = file_bytes(tmp_path / "a"), file_bytes(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) > 100
+    assert all(a[k] == b[k] for k in a)
+    run_cli("render", *SMALL, "--out", tmp_path / "c", "--workers", 1, "--seed", 1)
+    c = file_bytes(tmp_path / "c")
+    assert c["seq-01/frame-000005.pose.txt"] != a["seq-01/frame-000005.pose.txt"]
+
+
+def test_resume_after_kill_at_random_frame_gives_identical_bytes(tmp_path):
+    ref = tmp_path / "ref"
+    run_cli("render", *SMALL, "--out", ref, "--workers", 1)
+    out = tmp_path / "killed"
+    rng = np.random.default_rng(int(time.time()))
+    kill_at = int(rng.integers(3, 40))
+    p = subprocess.Popen([sys.executable, "-m", "simloc", "render", *map(str, SMALL), "--out", str(out),
+                          "--workers", "1"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(out.glob("seq-*/*.pose.txt"))) < kill_at:
+        time.sleep(0.01)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    n_before = len(list(out.glob("seq-*/*.pose.txt")))
+    assert 0 < n_before < 60, f"kill at {kill_at} landed after {n_before} frames"
+    r = run_cli("render", *SMALL, "--out", out, "--workers", 2, "--resume")
+    assert "already there" in r.stdout
+    assert file_bytes(out) == file_bytes(ref)
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_shards_merge_by_copying_folders(tmp_path):
+    full = tmp_path / "full"
+    run_cli("render", *SMALL, "--out", full, "--workers", 1)
+    merged = tmp_path / "merged"
+    for i in (1, 2):
+        part = tmp_path / f"part{i}"
+        run_cli("render", *SMALL, "--out", part, "--workers", 1, "--shard", f"{i}/2")
+        shutil.copytree(part, merged, dirs_exist_ok=True)
+    assert file_bytes(merged) == file_bytes(full)
+
+
+def test_resume_refuses_different_settings(tmp_path):
+    out = tmp_path / "d"
+    run_cli("render", *SMALL, "--out", out, "--workers", 1)
+    p = run_cli("render", *SMALL, "--out", out, "--resume", "--seed", 5, check=False)
+    assert p.returncode == 2 and "different settings" in p.stderr and "seed" in p.stderr
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scene", "no-such-scene", "--frames", 10], r"unknown scene 'no-such-scene'; known scenes: .*room"),
+    (["--frames", 0], r"--frames must be positive, got 0"),
+    (["--frames", -5], r"--frames must be positive"),
+    (["--frames", 4, "--sequences", 6], r"--frames 4 is fewer than the 6 sequences"),
+    (["--frames", 10, "--sequences", 3, "--test-sequences", 3], r"--test-sequences must be between 1 and 2"),
+    (["--frames", 10, "--shard", "3/2"], r"--shard must be I/N"),
+    (["--frames", 10, "--shard", "x"], r"--shard expects I/N"),
+    (["--frames", 10, "--sensor", "laser"], r"unknown sensor 'laser'; known: .*ideal"),
+    (["--scene", "missing.toml", "--frames", 10], r"missing.toml: scene file not found"),
+    (["--scene", "missing.obj", "--frames", 10], r"missing.obj: mesh file not found"),
+])
+def test_bad_input_gives_clear_error_and_no_traceback(tmp_path, args, message):
+    p = run_cli("render", *args, "--out", tmp_path / "o", "--no-progress", check=False)
+    assert p.returncode == 2
+    assert re.search(message, p.stderr), p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def test_existing_output_needs_resume_or_force(tmp_path):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    p = run_cli("render", *SMALL, "--out", out, check=False)
+    assert p.returncode == 2 and "exists and is not empty" in p.stderr and "--force" in p.stderr
+    run_cli("render", *SMALL, "--out", out, "--force", "--workers", 1)
+    assert (out / "notes.txt").read_text() == "mine"  # --force removes only what simloc writes
+    assert len(list(out.glob("seq-*/*.pose.txt"))) == 60
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_unwritable_output(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    p = run_cli("render", *SMALL, "--out", ro / "d", check=False)
+    assert p.returncode == 2 and "not writable" in p.stderr
+
+
+def test_unwritable_output_path_under_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    p = run_cli("render", *SMALL, "--out", f / "d", check=False)
+    assert p.returncode == 2 and "not writable" in p.stderr
+
+
+def test_scenes_and_info_commands(small_dataset):
+    p = run_cli("scenes")
+    first = [line.split()[0] for line in p.stdout.splitlines()]
+    assert "room" in first
+    p = run_cli("info", small_dataset)
+    assert "120 frames in 3 sequences" in p.stdout
+    assert p.stdout.count("complete") >= 3 and "INCOMPLETE" not in p.stdout
+    s = json.loads(run_cli("info", small_dataset, "--json").stdout)
+    assert s["frames"] == 120 and s["valid_depth"] > 0.8
