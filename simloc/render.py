@@ -60,6 +60,8 @@ class RenderConfig:
     fps: float = 30.0
     rig: str = "registered"
     progress: bool = True
+    trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
+    mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
 
 
 @dataclass
@@ -74,7 +76,7 @@ def test_sequence_ids(n: int, m: int) -> list[int]:
     return sorted({min(n, int((i + 0.5) * n / m + 0.5) + 1) for i in range(m)})
 
 
-def plan_sequences(frames: int, n: int, m: int) -> list[SequencePlan]:
+def plan_sequences(frames: int, n: int, m: int, test_ids: list[int] | None = None) -> list[SequencePlan]:
     if n < 2:
         raise SimlocError(f"--sequences must be at least 2 (one train, one test), got {n}")
     if not 0 < m < n:
@@ -83,7 +85,7 @@ def plan_sequences(frames: int, n: int, m: int) -> list[SequencePlan]:
         raise SimlocError(f"--frames must be positive, got {frames}")
     if frames < n:
         raise SimlocError(f"--frames {frames} is fewer than the {n} sequences (each needs at least one frame)")
-    test = set(test_sequence_ids(n, m))
+    test = set(test_ids) if test_ids and len(test_ids) == m and max(test_ids) <= n else set(test_sequence_ids(n, m))
     base, extra = divmod(frames, n)
     return [SequencePlan(k, base + (1 if k <= extra else 0), "test" if k in test else "train")
             for k in range(1, n + 1)]
@@ -216,14 +218,28 @@ def render_dataset(cfg: RenderConfig) -> dict:
     if not 1 <= i <= n:
         raise SimlocError(f"--shard must be I/N with 1 <= I <= N, got {i}/{n}")
     sensor = get_sensor(cfg.sensor, **cfg.sensor_params)
-    spec = resolve_scene(cfg.scene)
-    n_seq = cfg.sequences or spec.sequences
-    m_seq = cfg.test_sequences if cfg.test_sequences is not None else min(spec.test_sequences, n_seq - 1)
-    frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
-    plans = plan_sequences(frames, n_seq, m_seq)
+    spec = resolve_scene(cfg.scene, **cfg.mesh_options)
+    replay = None
+    if cfg.trajectory:
+        from simloc.trajectory_io import load_replay, replay_plans
+
+        replay = load_replay(cfg.trajectory)
+        plans = replay_plans(replay, cfg)
+        n_seq = len(plans)
+    else:
+        n_seq = cfg.sequences or spec.sequences
+        m_seq = cfg.test_sequences if cfg.test_sequences is not None else min(spec.test_sequences, n_seq - 1)
+        frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
+        default_split = cfg.sequences is None and cfg.test_sequences is None
+        plans = plan_sequences(frames, n_seq, m_seq, getattr(spec, "test_ids", None) if default_split else None)
     rig = camera_rig(cfg)
     out = Path(cfg.out or Path("data") / spec.name)
     identity = _identity(cfg, spec, plans, rig, sensor)
+    if replay is not None:
+        identity["trajectory_digest"] = hashlib.sha256(
+            b"".join(replay.sequences[p.seq].T_world_cam.tobytes() for p in plans)).hexdigest()[:16]
+    if cfg.mesh_options:
+        identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
     prepare_output(out, cfg, identity)
 
     built = build_scene(spec)
@@ -232,7 +248,10 @@ def render_dataset(cfg: RenderConfig) -> dict:
     tasks = []
     skipped = 0
     for p in mine:
-        T_all = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
+        if replay is not None:
+            T_all = replay.sequences[p.seq].T_world_cam
+        else:
+            T_all = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
         (out / sequence_dir_name(p.seq)).mkdir(exist_ok=True)
         for s in range(0, p.frames, CHUNK):
             e = min(p.frames, s + CHUNK)

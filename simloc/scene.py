@@ -43,6 +43,7 @@ class SceneGeometry:
     colors: np.ndarray
     atlas: np.ndarray
     double_sided: bool = False
+    face_part: np.ndarray | None = None  # (F,) int32: which scene part (object piece) each face belongs to
 
 
 def flags_to_alpha(flags: np.ndarray) -> np.ndarray:
@@ -140,7 +141,9 @@ def _object_parts(spec: SceneSpec) -> list[tuple[Part, str, np.ndarray]]:
                 raise SimlocError(f"{spec.source}: object {obj.name!r}: {e}") from None
         for p in parts:
             mat = obj.materials.get(p.role, obj.material)
-            if mat is None:
+            if mat is None and getattr(p, "appearance", None) is not None:
+                pass  # a mesh that brings its own colours needs no material
+            elif mat is None:
                 raise SimlocError(
                     f"{spec.source}: object {obj.name!r}: no material for role {p.role!r} "
                     f"(give `material` or `materials.{p.role}`)"
@@ -219,8 +222,12 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
     mat_names = list(spec.materials)
     # 1. charts: subdivided, unmerged geometry with metric surface coordinates
     charts = []  # (world tris (n,3,3), st (n,3,2), normals (n,3), material, chart seed)
+    own = []  # (world tris, normals, material, Appearance, part index): meshes with their own colours
     for k, (part, mat_name, T) in enumerate(items):
         mesh = part.mesh
+        if getattr(part, "appearance", None) is not None:
+            own.append(_own_chart(part, T, spec.materials.get(mat_name) if mat_name else None, k))
+            continue
         v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=MAX_EDGE)
         m = trimesh.Trimesh(v, f, process=False)
         for c, (sel, st) in enumerate(_box_project(m)):
@@ -230,7 +237,7 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
     # 2. atlas layout
     packer = _ShelfPacker(ATLAS_WIDTH)
     layout = []
-    for tri, st, nrm, mat, key in charts:
+    for _tri, st, _nrm, mat, _key in charts:
         density = (mat.density or spec.texel_density) * texel_scale
         lo = st.reshape(-1, 2).min(0)
         ext = st.reshape(-1, 2).max(0) - lo
@@ -238,10 +245,11 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
         wh = np.maximum(np.ceil(ext * density).astype(int), 2)
         x, y = packer.place(int(wh[0]) + 2 * CHART_PAD, int(wh[1]) + 2 * CHART_PAD)
         layout.append((x, y, wh, lo, density))
+    own_layout = [_place_own_chart(packer, c, texel_scale) for c in own]
     atlas_h = max(8, packer.height)
     atlas = np.zeros((atlas_h, ATLAS_WIDTH, 3), np.uint8)
     # 3. textures, UVs, lighting, flags
-    P, UV, COL = [], [], []
+    P, UV, COL, PART = [], [], [], []
     for (tri, st, nrm, mat, key), (x, y, wh, lo, density) in zip(charts, layout):
         w, h = int(wh[0]), int(wh[1])
         ss, tt = np.meshgrid(lo[0] + (np.arange(w) + 0.5) / density, lo[1] + (np.arange(h) + 0.5) / density)
@@ -264,6 +272,13 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
         P.append(pts)
         UV.append(uv.reshape(-1, 2))
         COL.append(col)
+        PART.append(np.full(len(tri), key[0], np.int32))
+    for c, place in zip(own, own_layout):
+        pts, uv, col = _bake_own_chart(c, place, atlas, spec)
+        P.append(pts)
+        UV.append(uv)
+        COL.append(col)
+        PART.append(np.full(len(c[0]), c[4], np.int32))
     positions = np.concatenate(P).astype(np.float32)
     geometry = SceneGeometry(
         positions=positions,
@@ -272,11 +287,74 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
         colors=np.concatenate(COL),
         atlas=atlas,
         double_sided=spec.double_sided,
+        face_part=np.concatenate(PART),
     )
     collision = trimesh.Trimesh(positions.astype(np.float64), geometry.indices.astype(np.int64), process=True)
     free = compute_free_space(spec, items, collision, grid_pitch)
     footprints = [(obj.name, _footprint(obj)) for obj in spec.objects]
     return BuiltScene(spec, geometry, collision, free, footprints)
+
+
+def _own_chart(part: Part, T: np.ndarray, mat: MaterialSpec | None, k: int):
+    """A mesh with its own colours: world triangles, normals, flags material, appearance, part index."""
+    m = part.mesh
+    tri_world = trimesh.transform_points(m.triangles.reshape(-1, 3), T).reshape(-1, 3, 3)
+    return (tri_world, m.face_normals @ T[:3, :3].T, mat, part.appearance, k)
+
+
+def _place_own_chart(packer: _ShelfPacker, chart, texel_scale: float):
+    """Atlas place of a mesh's own texture (downscaled to fit), or of a white 2x2 patch for colours."""
+    from simloc.meshes import MAX_IMAGE_SIDE
+
+    app = chart[3]
+    if app.image is None:
+        img = np.full((2, 2, 3), 255, np.uint8)
+    else:
+        img = app.image
+        side = min(MAX_IMAGE_SIDE * max(texel_scale, 0.1), ATLAS_WIDTH - 2 * CHART_PAD - 1)
+        f = min(1.0, side / max(img.shape[:2]))
+        if f < 1.0:
+            import cv2
+
+            img = cv2.resize(img, (max(2, int(img.shape[1] * f)), max(2, int(img.shape[0] * f))),
+                             interpolation=cv2.INTER_AREA)
+    x, y = packer.place(img.shape[1] + 2 * CHART_PAD, img.shape[0] + 2 * CHART_PAD)
+    return x, y, img
+
+
+def _bake_own_chart(chart, place, atlas: np.ndarray, spec: SceneSpec):
+    """Copy a mesh's own texture into the atlas and bake its colours and light into the vertices.
+
+    Texture: atlas texels = the file's image, uv remapped into its chart; vertex colours = light.
+    Vertex colours: atlas texels white, vertex colours = light x the file's colour.
+    """
+    tri, nrm, mat, app, _k = chart
+    x, y, img = place
+    h, w = img.shape[:2]
+    atlas[y:y + h + 2 * CHART_PAD, x:x + w + 2 * CHART_PAD] = np.pad(
+        img, ((CHART_PAD, CHART_PAD), (CHART_PAD, CHART_PAD), (0, 0)), mode="edge")
+    atlas_h = atlas.shape[0]
+    if app.corner_uv is not None:
+        uv = app.corner_uv.astype(np.float64)
+        uv = uv - np.floor(uv.min(axis=1, keepdims=True))  # each triangle into the first tile
+        uv = np.clip(uv, 0.0, 1.0).reshape(-1, 2)
+        px = x + CHART_PAD + uv[:, 0] * w
+        py = y + CHART_PAD + (1.0 - uv[:, 1]) * h  # image row of v (v grows upwards)
+    else:
+        px = np.full(len(tri) * 3, x + CHART_PAD + 1.0)
+        py = np.full(len(tri) * 3, y + CHART_PAD + 1.0)
+    uv_atlas = np.stack([px / ATLAS_WIDTH, 1.0 - py / atlas_h], axis=-1)
+    pts = tri.reshape(-1, 3)
+    light = _bake_light(pts, np.repeat(nrm, 3, axis=0), spec)
+    col = np.empty((len(pts), 4), np.float32)
+    col[:, :3] = light[:, None]
+    if app.corner_colors is not None:
+        col[:, :3] *= app.corner_colors.reshape(-1, 3)
+    flags = 0
+    if mat is not None:
+        flags = (FLAG_IR_ABSORBING if mat.ir_absorbing else 0) | (FLAG_SPECULAR if mat.specular else 0)
+    col[:, 3] = flags_to_alpha(flags)
+    return pts, uv_atlas, col
 
 
 def _footprint(obj: ObjectSpec):
@@ -305,11 +383,22 @@ def compute_free_space(spec: SceneSpec, items, collision: trimesh.Trimesh, pitch
         lo, hi = np.zeros(3), np.asarray(spec.room.size, float)
     else:
         lo, hi = collision.bounds[0] - 0.5, collision.bounds[1] + 0.5
+        if spec.camera is not None:  # no room shell: the grid must also cover the camera volume
+            margin = 2 * spec.camera.clearance + 0.2
+            lo = np.minimum(lo, np.asarray(spec.camera.volume_min) - margin)
+            hi = np.maximum(hi, np.asarray(spec.camera.volume_max) + margin)
     shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
     origin = lo + pitch / 2
     occ = np.zeros(shape, bool)
     for part, _mat, T in items:
-        if part.solid is None or part.solid.kind == "mesh":
+        if part.solid is not None and part.solid.kind == "mesh":  # closed meshes are solid inside
+            from simloc.meshes import mesh_interior_mask
+
+            inside = mesh_interior_mask(part.mesh.copy().apply_transform(T), origin, pitch, shape)
+            if inside is not None:
+                occ[inside] = True
+            continue
+        if part.solid is None:
             continue
         wb = trimesh.transform_points(part.mesh.bounds_corners if hasattr(part.mesh, "bounds_corners")
                                       else trimesh.bounds.corners(part.mesh.bounds), T)

@@ -82,6 +82,7 @@ class SceneSpec:
     sequences: int = 6
     test_sequences: int = 2
     frames_per_sequence: int = 1000
+    test_ids: list | None = None  # which sequences (1-based) are test ones; None = spread evenly
     texel_density: float = 150.0
     double_sided: bool = False
     source: str = "<memory>"
@@ -181,12 +182,20 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
     )
     split = top.sub("split", None)
     if split:
-        split.check_known({"sequences", "test_sequences", "frames_per_sequence"})
+        split.check_known({"sequences", "test_sequences", "frames_per_sequence", "test_ids"})
         spec.sequences = split.get("sequences", "int", spec.sequences)
         spec.test_sequences = split.get("test_sequences", "int", spec.test_sequences)
         spec.frames_per_sequence = split.get("frames_per_sequence", "int", spec.frames_per_sequence)
         if not 0 < spec.test_sequences < spec.sequences:
             raise split.err("test_sequences", f"must be between 1 and sequences - 1 = {spec.sequences - 1}")
+        if "test_ids" in split.t:
+            ids = split.t["test_ids"]
+            ok = isinstance(ids, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in ids)
+            if not ok or len(ids) != spec.test_sequences or len(set(ids)) != len(ids) \
+                    or not all(1 <= k <= spec.sequences for k in ids):
+                raise split.err("test_ids", f"expected {spec.test_sequences} distinct sequence numbers in "
+                                            f"1..{spec.sequences}, got {ids!r}")
+            spec.test_ids = sorted(ids)
 
     mats = top.sub("materials")
     for name in mats.t:

@@ -31,6 +31,7 @@ class Part:
     mesh: trimesh.Trimesh
     role: str
     solid: Solid | None
+    appearance: object = None  # simloc.meshes.Appearance: a mesh file's own colours or texture
 
 
 TEMPLATES: Registry = Registry("object type")

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.errors import SimlocError
 from simloc.render import RIGS, RenderConfig, render_dataset
 from simloc.sensors import sensor_names
+from simloc.sim7 import SIM7_NAME, render_sim7
 
 NAME = "render"
 ORDER = 10
@@ -37,7 +39,9 @@ def _param(text: str):
 
 
 def add_arguments(p):
-    p.add_argument("--scene", default="room", help="shipped scene name (see `simloc scenes`) or path to a .toml scene file")
+    p.add_argument("--scene", default="room",
+                   help="shipped scene name (see `simloc scenes`), sim7 (all seven sim-* scenes into --out/<scene>), "
+                        "or a path to a .toml scene file or a mesh file (.obj .ply .glb .gltf .off .stl)")
     p.add_argument("--frames", type=int, default=None, help="total frames over all sequences (default: the scene's)")
     p.add_argument("--out", default=None, help="output folder (default: data/<scene>)")
     p.add_argument("--sensor", default="ideal", help=f"sensor model: {', '.join(sensor_names())}")
@@ -59,6 +63,11 @@ def add_arguments(p):
     p.add_argument("--gl", choices=["osmesa", "egl"], default=None,
                    help="headless GL platform (default: $PYOPENGL_PLATFORM, else osmesa)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--trajectory", action="append", default=None, metavar="PATH",
+                   help="render along given poses instead of planning (repeatable, one sequence each): a 7-Scenes "
+                        "sequence folder of frame-XXXXXX.pose.txt files, a 7-Scenes scene folder (all its seq-XX), "
+                        "or a TUM file 'timestamp tx ty tz qx qy qz qw'; --frames is then not needed")
+    add_mesh_arguments(p)
 
 
 def run(args) -> int:
@@ -69,8 +78,14 @@ def run(args) -> int:
         sensor_params=dict(_param(t) for t in args.sensor_param), seed=args.seed, sequences=args.sequences,
         test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
-        rig=args.rig, progress=not args.no_progress,
+        rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
     )
+    if args.scene == SIM7_NAME:
+        for s in render_sim7(cfg):
+            print(f"wrote {s['out']}: {s['rendered']} frames rendered"
+                  + (f", {s['skipped']} already there" if s["skipped"] else ""))
+        return 0
+    cfg.mesh_options = mesh_options_from_args(args)
     s = render_dataset(cfg)
     print(f"wrote {s['out']}: {s['rendered']} frames rendered"
           + (f", {s['skipped']} already there" if s["skipped"] else "")
