@@ -149,12 +149,10 @@ def write_split(path: str | os.PathLike, sequences: list[int]) -> None:
 
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """float32 metres (0 = invalid) -> uint16 millimetres, invalid = 65535."""
-    d = np.asarray(depth_m, dtype=np.float64)
-    mm = np.rint(d * DEPTH_SCALE)
-    valid = np.isfinite(d) & (d > 0) & (mm < DEPTH_INVALID) & (mm > 0)
-    out = np.full(d.shape, DEPTH_INVALID, dtype=np.uint16)
-    out[valid] = mm[valid].astype(np.uint16)
-    return out
+    d = np.asarray(depth_m, dtype=np.float32)
+    mm = d * np.float32(DEPTH_SCALE) + np.float32(0.5)  # round half up (values are positive)
+    valid = (mm >= 1.0) & (mm < DEPTH_INVALID)  # also False for NaN
+    return np.where(valid, mm, DEPTH_INVALID).astype(np.uint16)
 
 
 def decode_depth_mm(depth_png: np.ndarray, scale: float = DEPTH_SCALE) -> np.ndarray:
@@ -172,7 +170,12 @@ def encode_png(image: np.ndarray, rgb: bool) -> bytes:
     import cv2
 
     img = np.ascontiguousarray(image[..., ::-1]) if rgb else image
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    # zlib level 1 with the SUB filter: about half the time of OpenCV's adaptive filtering for
+    # files a few percent larger (benchmarks/render.py measures the whole write path)
+    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    ok, buf = cv2.imencode(".png", img, params)
     if not ok:
         raise OSError("PNG encoding failed")
     return buf.tobytes()
