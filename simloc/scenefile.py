@@ -13,6 +13,9 @@ import tomllib
 from simloc.errors import SimlocError
 
 
+CAMERA_VIEWS = ("outward", "inward", "ahead")
+
+
 class SceneFileError(SimlocError):
     """A scene file is unreadable or a key has a wrong value."""
 
@@ -59,6 +62,7 @@ class CameraSpec:
     clearance: float = 0.3  # minimum distance from geometry, metres
     speed: tuple = (0.15, 0.4)  # m/s range of the walking speed
     focus_distance: float = 2.0  # preferred distance to the look-at target, metres
+    view: str = "outward"  # outward from the tour's centre, inward (at an object), ahead (along the tour)
 
 
 @dataclass
@@ -271,7 +275,8 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
 
     cam = top.sub("camera", None)
     if cam:
-        cam.check_known({"volume_min", "volume_max", "path", "look_at", "clearance", "speed", "focus_distance"})
+        cam.check_known({"volume_min", "volume_max", "path", "look_at", "clearance", "speed", "focus_distance",
+                         "view"})
         vmin = cam.get("volume_min", "vector", n=3)
         vmax = cam.get("volume_max", "vector", n=3)
         if not all(a < b for a, b in zip(vmin, vmax)):
@@ -286,7 +291,10 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
             volume_min=vmin, volume_max=vmax, path=path_pts, look_at=cam.get("look_at", "points", []),
             clearance=cam.get("clearance", "number", 0.3), speed=speed,
             focus_distance=cam.get("focus_distance", "number", 2.0),
+            view=cam.get("view", "string", "outward"),
         )
+        if spec.camera.view not in CAMERA_VIEWS:
+            raise cam.err("view", f"expected one of {', '.join(CAMERA_VIEWS)}, got {spec.camera.view!r}")
 
     light = top.sub("lighting", None)
     if light:

@@ -202,3 +202,144 @@ def plant(size, opts):
 def rug(size, opts):
     w, d, h = _size(size)
     return [box_part([0, 0, h / 2], [w, d, h], "body")]
+
+
+# ---------------------------------------------------------------- templates of the sim-* scenes
+
+
+@TEMPLATES.register("stairs")
+def stairs(size, opts):
+    """A straight staircase rising towards +y: `steps` solid steps (floor to tread), optional handrail.
+
+    Looking up it, each riser hides the tread behind it; looking down, the treads hide the risers.
+    """
+    w, d, h = _size(size)
+    n = int(opts.get("steps", 12))
+    if n < 1:
+        raise ValueError(f"stairs: steps must be at least 1, got {n}")
+    run, rise = d / n, h / n
+    parts = [box_part([0, -d / 2 + (i + 0.5) * run, (i + 1) * rise / 2], [w, run, (i + 1) * rise], "steps")
+             for i in range(n)]
+    if opts.get("nosing", True):  # a thin lip on every tread: more depth edges
+        parts += [box_part([0, -d / 2 + i * run + 0.01, (i + 1) * rise - 0.015], [w, 0.03, 0.03], "nosing")
+                  for i in range(n)]
+    if opts.get("handrail", True):
+        x = w / 2 - 0.05
+        for i in range(0, n, max(1, n // 4)):
+            y = -d / 2 + (i + 0.5) * run
+            parts.append(cylinder_part([x, y, (i + 1) * rise + 0.45], 0.02, 0.9, "rail", sections=8))
+        L = float(np.hypot(d, h))
+        rail = trimesh.creation.box(extents=[0.05, L, 0.05])
+        ang = np.arctan2(h, d)
+        rail.apply_transform(trimesh.transformations.rotation_matrix(ang, [1, 0, 0]))
+        rail.apply_translation([x, 0, h / 2 + 0.9])
+        parts.append(Part(rail, "rail", None))
+    return parts
+
+
+@TEMPLATES.register("fireplace")
+def fireplace(size, opts):
+    """Fireplace against a wall (back at y = +depth/2): surround with an opening, recessed firebox,
+    logs, a mantel shelf and a hearth slab proud of it."""
+    w, d, h = _size(size)
+    ow, oh = w * opts.get("opening", 0.5), h * 0.55  # the opening
+    side = (w - ow) / 2
+    parts = [box_part([-(ow + side) / 2, 0, oh / 2], [side, d, oh], "surround"),
+             box_part([(ow + side) / 2, 0, oh / 2], [side, d, oh], "surround"),
+             box_part([0, 0, oh + (h - oh) / 2], [w, d, h - oh], "surround"),
+             box_part([0, d / 2 - 0.04, oh / 2], [ow, 0.08, oh], "firebox"),
+             box_part([0, -0.05, h + 0.03], [w + 0.2, d + 0.12, 0.06], "mantel"),
+             box_part([0, -d / 2 - 0.2, 0.025], [w + 0.3, 0.4, 0.05], "hearth")]
+    for k, (dx, z) in enumerate([(-0.08, 0.09), (0.09, 0.09), (0.0, 0.2)]):
+        log = trimesh.creation.cylinder(radius=0.06, height=ow * 0.7, sections=12)
+        log.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0]))
+        log.apply_transform(trimesh.transformations.rotation_matrix(0.25 * (k - 1), [0, 0, 1]))
+        log.apply_translation([0, dx + 0.05, z])
+        parts.append(Part(log, "logs", Solid("box", np.array([0, dx + 0.05, z]),
+                                            np.array([ow * 0.35, 0.06, 0.06]))))
+    return parts
+
+
+@TEMPLATES.register("pumpkin")
+def pumpkin(size, opts):
+    """A ribbed, squashed pumpkin with a stem; `ribs` lobes."""
+    w, d, h = _size(size)
+    ribs = int(opts.get("ribs", 10))
+    m = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    v = m.vertices
+    phi = np.arctan2(v[:, 1], v[:, 0])
+    rad = 1.0 - 0.08 * np.abs(np.cos(ribs * phi / 2)) * (1 - v[:, 2] ** 2)
+    v = v * rad[:, None]
+    v[:, 2] *= 0.8 - 0.12 * v[:, 2] ** 2  # squashed, with dimples at the poles
+    v = v * np.array([w / 2, d / 2, h * 0.85 / 1.6])
+    v[:, 2] -= v[:, 2].min()
+    body = trimesh.Trimesh(v, m.faces, process=False)
+    top = float(v[:, 2].max())
+    r = min(w, d, h * 0.85) / 2 * 0.8
+    return [Part(body, "body", Solid("sphere", np.array([0, 0, top / 2]), np.full(3, min(r, top / 2)))),
+            cylinder_part([0, 0, top + (h - top) / 2 - 0.01], min(w, d) * 0.04, h - top + 0.02, "stem", 10)]
+
+
+@TEMPLATES.register("bust")
+def bust(size, opts):
+    """A mannequin head on a neck and base (the heads of 7-Scenes' `heads`)."""
+    w, d, h = _size(size)
+    base_h, neck_h = 0.12 * h, 0.25 * h
+    head_h = h - base_h - neck_h * 0.7
+    head = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    head.apply_scale([w * 0.42, d * 0.5, head_h / 2])
+    cz = h - head_h / 2
+    head.apply_translation([0, 0, cz])
+    nose = box_part([0, -d * 0.5, cz - 0.05 * head_h], [w * 0.12, d * 0.15, head_h * 0.22], "head")
+    return [cylinder_part([0, 0, base_h / 2], min(w, d) * 0.5, base_h, "base"),
+            cylinder_part([0, 0, base_h + neck_h / 2], min(w, d) * 0.18, neck_h, "head", 16),
+            Part(head, "head", Solid("sphere", np.array([0, 0, cz]), np.full(3, min(w * 0.42, head_h / 2) * 0.9))),
+            nose]
+
+
+@TEMPLATES.register("chess_set")
+def chess_set(size, opts):
+    """A chess board (8 x 8 squares on a frame) with pieces in a mid-game position.
+
+    `size` is the board (w, d, frame height); the pieces stand on it. Roles: board, frame, white, black.
+    """
+    w, d, h = _size(size)
+    sq = min(w, d) / 8.4
+    parts = [box_part([0, 0, h / 2], [w, d, h], "frame"), box_part([0, 0, h + 0.002], [sq * 8, sq * 8, 0.004], "board")]
+    rng = np.random.default_rng(int(opts.get("seed", 3)))
+    z0 = h + 0.004
+    for color, rows in (("white", (0, 1)), ("black", (7, 6))):
+        for r_i, row in enumerate(rows):
+            for col in range(8):
+                if rng.random() < float(opts.get("taken", 0.3)):
+                    continue
+                advance = rng.integers(0, 3) if r_i == 1 and rng.random() < 0.4 else 0
+                rr = row + advance * (1 if color == "white" else -1)
+                x, y = (col - 3.5) * sq, (rr - 3.5) * sq
+                ph = sq * (0.9 if r_i == 1 else rng.uniform(1.2, 1.9))
+                r = sq * (0.28 if r_i == 1 else 0.34)
+                parts.append(cylinder_part([x, y, z0 + ph * 0.35], r, ph * 0.7, color, 12))
+                parts.append(sphere_part([x, y, z0 + ph * 0.78], r * 0.75, color))
+    return parts
+
+
+@TEMPLATES.register("kitchen_run")
+def kitchen_run(size, opts):
+    """A run of identical base cabinets (doors over drawers, bar handles) under one worktop:
+    repetitive fronts. Roles: body, front, handles, top."""
+    w, d, h = _size(size)
+    n = int(opts.get("units", 4))
+    top_t = 0.04
+    ch = h - top_t
+    parts = [box_part([0, 0.01, ch / 2 + 0.05], [w, d - 0.02, ch - 0.1], "body"),
+             box_part([0, 0.04, 0.05], [w, d - 0.08, 0.1], "plinth"),
+             box_part([0, -0.015, h - top_t / 2], [w + 0.02, d + 0.03, top_t], "top")]
+    uw = w / n
+    for i in range(n):
+        cx = -w / 2 + uw * (i + 0.5)
+        dz = ch - 0.2
+        parts.append(box_part([cx, -d / 2 + 0.01, dz + 0.08], [uw - 0.006, 0.02, 0.15], "front"))  # drawer
+        parts.append(box_part([cx, -d / 2 + 0.01, 0.1 + (dz - 0.1) / 2], [uw - 0.006, 0.02, dz - 0.1 - 0.006], "front"))
+        parts.append(box_part([cx, -d / 2 - 0.015, dz + 0.08], [min(0.3, uw * 0.5), 0.02, 0.02], "handles"))
+        parts.append(box_part([cx + uw / 2 - 0.06, -d / 2 - 0.015, dz - 0.15], [0.02, 0.02, 0.2], "handles"))
+    return parts

@@ -143,6 +143,11 @@ def plan_sequence(scene: BuiltScene, seq_index: int, n_sequences: int, n_frames:
 
     # view direction: outwards from the tour, towards targets when there are any
     out = base - tour.center
+    view = getattr(cam, "view", "outward")
+    if view == "inward":  # an object in the middle of the tour
+        out = -out
+    elif view == "ahead":  # along the walking direction (stairs, corridors)
+        out = tan.copy()
     out[:, 2] = 0
     out /= np.linalg.norm(out, axis=1, keepdims=True) + 1e-9
     if cam.look_at:
