@@ -180,6 +180,16 @@ class SevenScenesReader:
     def __len__(self) -> int:
         return len(self.frames)
 
+    def subset(self, indices: list[int]) -> SevenScenesReader:
+        """A reader over frames `indices` of this one (same root, rig and options)."""
+        if not indices:
+            raise ValueError("subset of no frame")
+        sub = object.__new__(SevenScenesReader)
+        sub.__dict__.update(self.__dict__)
+        sub.frames = [self.frames[i] for i in indices]
+        sub.poses = self.poses[list(indices)]
+        return sub
+
     def read(self, i: int) -> Frame:
         """Decode frame i. Raises DatasetFormatError naming a missing/corrupt file."""
         ref = self.frames[i]

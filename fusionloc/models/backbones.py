@@ -88,6 +88,8 @@ class ResNetTrunk(nn.Module):
         net, weights = BACKBONES.get(name)()
         if pretrained == "imagenet":
             sd = _imagenet_state_dict(weights)
+        elif pretrained == "none-quiet":  # weights come from a checkpoint right after
+            sd = None
         elif pretrained in ("none", "", None):
             sd = None
             warnings.warn(
