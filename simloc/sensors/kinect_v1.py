@@ -89,7 +89,7 @@ class KinectV1Params:
     subpixel: int = 8  # disparity resolution 1/subpixel px
     lateral_sigma_px: float = 0.8  # Nguyen et al. 2012, at theta = 0
     lateral_angle_coef: float = 0.035  # Nguyen et al. 2012
-    noise_cell_px: int = 2  # correlation length of the disparity noise and the shift
+    noise_cell_px: int = 6  # correlation length (px) of the disparity noise and the shift
     window_px: int = 5  # correlation window used at discontinuities (odd)
     edge_jump_px: float = 1.5  # disparity jump (px) inside a 3x3 window that breaks matching
     edge_ragged_prob: float = 0.5  # chance that a pixel next to an edge hole is also lost
