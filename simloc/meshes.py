@@ -272,7 +272,8 @@ def _outside_camera(lo, hi, opts: MeshOptions) -> CameraSpec:
     else:
         look = [tuple(map(float, center))]
     return CameraSpec(volume_min=tuple(map(float, vmin)), volume_max=tuple(map(float, vmax)), path=path,
-                      look_at=look, clearance=opts.clearance, speed=(0.1, 0.3), focus_distance=float(radius))
+                      look_at=look, clearance=opts.clearance, speed=(0.1, 0.3), focus_distance=float(radius),
+                      view="inward")
 
 
 def _narrow(vmin, vmax, opts: MeshOptions):

@@ -127,10 +127,9 @@ def _draw(built, trajs, chosen, shots, stats: PreviewStats, out: Path, dmin: flo
     cols = min(n, 4)
     rows = (n + cols - 1) // cols
     fig = plt.figure(figsize=(3.0 * cols + 5.0, 4.6 * rows + 0.6), dpi=100)
-    gs = fig.add_gridspec(2 * rows, cols + 2, width_ratios=[1] * cols + [0.85, 0.85])
+    gs = fig.add_gridspec(2 * rows, cols + 2, width_ratios=[1] * cols + [0.06, 1.7], wspace=0.3)
     cmap = plt.get_cmap("turbo").copy()
     cmap.set_under("black")
-    depth_axes = []
     for k, ((rgb, depth), (s, i)) in enumerate(zip(shots, chosen)):
         r, c = divmod(k, cols)
         ax = fig.add_subplot(gs[2 * r, c])
@@ -142,10 +141,9 @@ def _draw(built, trajs, chosen, shots, stats: PreviewStats, out: Path, dmin: flo
         im = ax.imshow(shown, cmap=cmap, vmin=0.0, vmax=dmax)
         ax.set_title(f"depth: {100 * stats.valid[k]:.0f}% in {dmin:g}-{dmax:g} m", fontsize=9)
         ax.axis("off")
-        depth_axes.append(ax)
-    cb = fig.colorbar(im, ax=depth_axes, fraction=0.02, pad=0.01, shrink=0.8)
+    cb = fig.colorbar(im, cax=fig.add_subplot(gs[1, cols]))
     cb.set_label("depth (m)", fontsize=8)
-    ax = fig.add_subplot(gs[:, cols:])
+    ax = fig.add_subplot(gs[:, cols + 1])
     occ, ext = floor_plan(built)
     ax.imshow(occ.T, origin="lower", extent=ext, cmap="Greys", vmin=0, vmax=1.2, interpolation="nearest")
     for _name, fp in built.footprints:
