@@ -124,6 +124,12 @@ def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, 
     )
 
 
+def _render_view(T_world_cam: np.ndarray, K: np.ndarray):
+    """Render another view in this worker: (rgb, ideal depth)."""
+    rgb, depth, _ = _W["renderer"].render(T_world_cam, K)
+    return rgb, depth
+
+
 def _render_chunk(task) -> int:
     seq, start, poses, prev = task
     w = _W
@@ -136,7 +142,8 @@ def _render_chunk(task) -> int:
         if not rig.registered:
             rgb, _, _ = r.render(T @ w["T_depth_color"], w["K_color"])
         ctx = FrameContext(K_depth=w["K_depth"], material_flags=flags, T_world_cam=T,
-                           T_world_cam_prev=T_prev, fps=w["fps"])
+                           T_world_cam_prev=T_prev, fps=w["fps"], seed=w["seed"], sequence=seq,
+                           frame_index=index, rgb=rgb if rig.registered else None, render_view=_render_view)
         depth = sensor.depth(depth_ideal, ctx, frame_rng(w["seed"], seq, index, 0))
         rgb = sensor.color(rgb, ctx, frame_rng(w["seed"], seq, index, 1))
         write_frame(w["out"], seq, index, rgb, depth, depth_ideal, flags, T)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,10 @@ class FrameContext:
     seed, sequence, frame_index: the dataset seed, sequence number and 0-based frame number,
     or None. Slow effects that must not depend on rendering order (exposure and white-balance
     drift of kinect_v1's colour camera) are derived from them; they are off when these are None.
+    rgb: (H, W, 3) uint8 ideal colour image of the depth camera's view, or None.
+    render_view: callable (T_world_cam, K) -> (rgb, depth_m) that renders another view of the
+    scene (stereo sensors render their second camera with it), or None where no renderer is
+    available (`simloc degrade`).
     """
 
     K_depth: np.ndarray
@@ -35,6 +40,8 @@ class FrameContext:
     seed: int | None = None
     sequence: int | None = None
     frame_index: int | None = None
+    rgb: np.ndarray | None = None
+    render_view: Callable | None = None
 
 
 class SensorModel:
