@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_cli
 
 from simloc.geometry import rigidity_error
 from simloc.sevenscenes import read_camera_json, read_depth_png, read_pose, read_split
