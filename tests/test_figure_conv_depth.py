@@ -1,0 +1,32 @@
+"""simloc figure conv-depth: the paper's Fig. 2 from a rendered dataset."""
+
+import numpy as np
+
+from simloc.figures import backproject, edge_fraction
+from simloc.sensors.blur import box_blur_depth
+from tests.conftest import run_cli
+
+
+def test_backprojection_of_a_fronto_parallel_plane_is_flat():
+    K = np.array([[100.0, 0, 32], [0, 100.0, 24], [0, 0, 1]])
+    P = backproject(np.full((48, 64), 2.0, np.float32), K)
+    assert P.shape == (48 * 64, 3) and np.allclose(P[:, 2], 2.0)
+    assert abs(P[:, 0].mean()) < 1e-9 and np.ptp(P[:, 0]) < 2.0 * 64 / 100
+
+
+def test_convolution_smears_only_at_depth_edges():
+    d = np.full((50, 50), 1.0, np.float32)
+    assert edge_fraction(d, box_blur_depth(d, 11)) == 0.0
+    d[:, 25:] = 2.0
+    assert edge_fraction(d, box_blur_depth(d, 11)) > 0.1
+
+
+def test_conv_depth_command_writes_a_png(small_dataset, tmp_path):
+    out = tmp_path / "fig2.png"
+    p = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "1/5", "--out", out)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "smeared" in p.stdout
+    bad = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "1/999", "--out", out, check=False)
+    assert bad.returncode == 2 and "frame-000999.depth.png" in bad.stderr
+    bad = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "x", check=False)
+    assert bad.returncode == 2 and "SEQ/INDEX" in bad.stderr
