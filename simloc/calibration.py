@@ -255,8 +255,7 @@ def figure(comps: list[Comparison], path: str | Path) -> None:
     n = len(comps)
     fig, axes = plt.subplots(n, 4, figsize=(13, 3.0 * n), dpi=72)
     axes = np.atleast_2d(axes)
-    cmap = plt.get_cmap("turbo").copy()
-    cmap.set_bad("white")
+    cmap = plt.get_cmap("turbo").with_extremes(bad="white")
     for r, c in enumerate(comps):
         h, w = c.real_depth.shape
         crop = (slice(h // 4, h // 4 + 200), slice(w // 4, w // 4 + 260))

@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.special import ndtri
 
 from simloc.sensors.base import FrameContext
+from simloc.sensors.noise import GAUSS_LUT
 
 COLOR_EFFECTS = ("motion_blur", "exposure", "white_balance", "vignetting", "color_noise", "jpeg")
 
@@ -66,18 +66,6 @@ class ColorParams:
 
 # ---------------------------------------------------------------- pieces
 
-# 256 equiprobable Gaussian quantiles: one random byte -> one N(0, 1) sample (tails cut at 2.9)
-_GAUSS_LUT = ndtri((np.arange(256) + 0.5) / 256).astype(np.float32)
-_GAUSS_LUT /= _GAUSS_LUT.std()
-
-
-def byte_normal(shape, rng: np.random.Generator) -> np.ndarray:
-    """float32 unit-variance noise of `shape` from one random byte per sample (fast)."""
-    n = int(np.prod(shape))
-    b = np.frombuffer(rng.bytes(n), dtype=np.uint8)
-    return _GAUSS_LUT[b].reshape(shape)
-
-
 def drift(seed: int, sequence: int, t_s: float, channel: int) -> float:
     """Smooth unit-variance function of time t_s, fixed by (seed, sequence, channel)."""
     g = np.random.default_rng(np.random.SeedSequence([int(seed), int(sequence), 0xC0105, channel]))
@@ -88,10 +76,10 @@ def drift(seed: int, sequence: int, t_s: float, channel: int) -> float:
 
 @functools.lru_cache(maxsize=4)
 def vignette_map(h: int, w: int, k: float) -> np.ndarray:
-    """(H, W, 1) float32 radial fall-off 1 - k r^2, r = 1 at the corners."""
+    """(H, W) float32 radial fall-off 1 - k r^2, r = 1 at the corners."""
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
     r2 = ((u - (w - 1) / 2) ** 2 + (v - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
-    return (1.0 - k * r2).astype(np.float32)[..., None]
+    return (1.0 - k * r2).astype(np.float32)
 
 
 def blur_vector_px(ctx: FrameContext, shape, exposure_s: float, depth_m: float) -> np.ndarray:
@@ -130,6 +118,28 @@ def line_kernel(vec_px: np.ndarray) -> np.ndarray | None:
     return k / k.sum()
 
 
+@functools.lru_cache(maxsize=8)
+def _noise_tables(shot: tuple, read: tuple, scale: float) -> np.ndarray:
+    """(3, 65536) uint8: entry [c, v * 256 + b] = round(v + sigma_c(v) * G[b]), clipped to 0..255,
+    sigma_c(v) = (shot_c sqrt(v / 255) + read_c) * 255 * scale, G the byte -> N(0, 1) table."""
+    v = np.arange(256, dtype=np.float64)[:, None]
+    g = GAUSS_LUT.astype(np.float64)[None, :]
+    out = np.empty((3, 65536), np.uint8)
+    for c in range(3):
+        sig = (shot[c] * np.sqrt(v / 255.0) + read[c]) * 255.0 * scale
+        out[c] = np.clip(np.rint(v + sig * g), 0, 255).astype(np.uint8).ravel()
+    return out
+
+
+def add_sensor_noise(img: np.ndarray, shot, read, scale: float, rng: np.random.Generator) -> np.ndarray:
+    """Shot + read noise on an (H, W, 3) uint8 image by table look-up (one random byte a sample)."""
+    tables = _noise_tables(tuple(shot), tuple(read), float(scale))
+    b = np.frombuffer(rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
+    idx = (img.astype(np.uint16) << 8) | b
+    planes = cv2.split(idx)
+    return cv2.merge([tables[c][planes[c]] for c in range(3)])
+
+
 # ---------------------------------------------------------------- the core
 
 def simulate_color(rgb: np.ndarray, ctx: FrameContext, params: ColorParams,
@@ -158,19 +168,13 @@ def simulate_color(rgb: np.ndarray, ctx: FrameContext, params: ColorParams,
             gains[0] *= np.exp(p.wb_drift * drift(ctx.seed, ctx.sequence, t, 1))
             gains[2] *= np.exp(p.wb_drift * drift(ctx.seed, ctx.sequence, t, 2))
     vig = p.on("vignetting") and p.vignetting > 0
-    noise = p.on("color_noise") and p.color_noise_scale > 0
-    if not (vig or noise or np.any(gains != 1)):
-        out = img
-    else:
-        v = img.astype(np.float32) * (gains / np.float32(255.0))
-        if vig:
-            v *= vignette_map(h, w, float(p.vignetting))
-        if noise:
-            s = np.float32(p.color_noise_scale)
-            sig = (np.sqrt(np.maximum(v, 0)) * np.asarray(p.shot_noise, np.float32)
-                   + np.asarray(p.read_noise, np.float32)) * s
-            v += sig * byte_normal(v.shape, rng)
-        out = np.clip(v * np.float32(255.0) + np.float32(0.5), 0, 255).astype(np.uint8)
+    out = img
+    if vig or np.any(gains != 1):  # exposure, white balance, vignetting: one gain per pixel
+        v = vignette_map(h, w, float(p.vignetting)) if vig else np.ones((h, w), np.float32)
+        gain_map = cv2.merge([v * gains[c] for c in range(3)])  # (numpy broadcasting is slow here)
+        out = cv2.multiply(out, gain_map, dtype=cv2.CV_8U)
+    if p.on("color_noise") and p.color_noise_scale > 0:
+        out = add_sensor_noise(out, p.shot_noise, p.read_noise, p.color_noise_scale, rng)
     if p.on("jpeg") and p.jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(out[..., ::-1]),
                                [cv2.IMWRITE_JPEG_QUALITY, int(p.jpeg_quality)])

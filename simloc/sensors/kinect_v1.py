@@ -56,7 +56,7 @@ from simloc.sensors.base import (
     FrameContext,
     SensorModel,
 )
-from simloc.sensors.noise import correlated_normal, upsample
+from simloc.sensors.noise import byte_normal, correlated_normal, upsample, upsample_gain
 
 DEPTH_EFFECTS = (
     "lateral",
@@ -146,6 +146,19 @@ def shadow_width_px(fx: float, baseline_m: float, z_fg: float, z_bg: float) -> f
 def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     return u, v
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_grid2(h: int, w: int) -> np.ndarray:
+    """(H, W, 2) float32 (u, v) per pixel, a map for cv2.remap."""
+    u, v = _pixel_grid(h, w)
+    return np.ascontiguousarray(np.stack([u, v], axis=-1))
+
+
+@functools.lru_cache(maxsize=8)
+def _mean_gain(cell: int) -> float:
+    """Mean over positions of the std restoring factor of `upsample` (interior of the image)."""
+    return float(upsample_gain(8 * cell, 8 * cell, cell)[cell:-cell, cell:-cell].mean())
 
 
 @functools.lru_cache(maxsize=8)
@@ -274,12 +287,16 @@ def simulate(
         inv = np.divide(f32(1.0), z, out=np.zeros_like(z), where=z > 0)
         if lateral:  # shift where each pixel samples the scene
             sig = f32(s) * (f32(p.lateral_sigma_px) + f32(p.lateral_angle_coef) * tan_like)
-            u, v = _pixel_grid(h, w)
-            mx = u + correlated_normal((h, w), c, rng, sig)
-            my = v + correlated_normal((h, w), c, rng, sig)
-            inv = cv2.remap(inv, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            shift = byte_normal(sig.shape + (2,), rng)
+            shift[..., 0] *= sig
+            shift[..., 1] *= sig
+            # one 2-channel map; upsampling loses variance, restored on average (a position jitter)
+            mxy = upsample(shift, h, w, c)
+            mxy *= f32(_mean_gain(c))
+            mxy += _pixel_grid2(h, w)
+            inv = cv2.remap(inv, mxy, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
             if flags is not None:
-                flags = cv2.remap(flags, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+                flags = cv2.remap(flags, mxy, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
         valid = inv > 0
         invalid = ~valid
         if p.on("shadows"):

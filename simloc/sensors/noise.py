@@ -10,15 +10,15 @@ from scipy.special import ndtri
 
 # 256 equiprobable Gaussian quantiles, rescaled to unit variance: one random byte -> one sample.
 # The tails are cut at about 2.9 sigma, which image and depth noise never notice.
-_GAUSS_LUT = ndtri((np.arange(256) + 0.5) / 256).astype(np.float32)
-_GAUSS_LUT /= _GAUSS_LUT.std()
+GAUSS_LUT = ndtri((np.arange(256) + 0.5) / 256).astype(np.float32)
+GAUSS_LUT /= GAUSS_LUT.std()
 
 
 def byte_normal(shape, rng: np.random.Generator) -> np.ndarray:
     """float32 unit-variance Gaussian noise of `shape`, one random byte per sample (fast)."""
     n = int(np.prod(shape))
     b = np.frombuffer(rng.bytes(n), dtype=np.uint8)
-    return _GAUSS_LUT[b].reshape(shape)
+    return GAUSS_LUT[b].reshape(shape)
 
 
 @functools.lru_cache(maxsize=8)
