@@ -284,28 +284,3 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
     out_manifest["complete"] = True
     atomic_write_json(dst / "manifest.json", out_manifest)
     return out_manifest
-
-
-def parse_sensor_spec(spec: str) -> tuple[str, dict]:
-    """'kinect_v1@2:shadows=off,grazing=off' -> ('kinect_v1', {'noise_scale': 2.0, 'off': [...]}).
-
-    NAME[@NOISE_SCALE][:EFFECT=off,...]; an effect set to 'on' is simply not switched off.
-    """
-    name, _, rest = spec.partition(":")
-    name, _, scale = name.partition("@")
-    params: dict = {}
-    if scale:
-        try:
-            params["noise_scale"] = float(scale)
-        except ValueError:
-            raise ValueError(f"sensor spec {spec!r}: noise scale {scale!r} is not a number") from None
-    off = []
-    for item in filter(None, rest.split(",")):
-        effect, _, state = item.partition("=")
-        if state not in ("off", "on"):
-            raise ValueError(f"sensor spec {spec!r}: expected EFFECT=off or EFFECT=on, got {item!r}")
-        if state == "off":
-            off.append(effect)
-    if off:
-        params["off"] = off
-    return name, params

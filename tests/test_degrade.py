@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from simloc.cli import main
-from simloc.degrade import encode_png16, parse_sensor_spec
+from simloc.degrade import encode_png16
 from simloc.sensors.kinect_v1 import DEPTH_EFFECTS
+from simloc.sensors.spec import format_sensor_spec, parse_sensor_spec
 from simloc.sensors.synthetic import box_on_wall, tilted_plane
 from simloc.sevenscenes import (
     CameraRig,
@@ -174,3 +175,5 @@ def test_parse_sensor_spec():
         parse_sensor_spec("kinect_v1@x")
     with pytest.raises(ValueError):
         parse_sensor_spec("kinect_v1:shadows")
+    for spec in ("kinect_v1", "kinect_v1@0.5", "kinect_v1@2:shadows=off,grazing=off"):
+        assert format_sensor_spec(*parse_sensor_spec(spec)) == spec
