@@ -101,67 +101,87 @@ class PoseDataset(Dataset):
         return len(self.reader)
 
     def _decoded(self, i: int) -> dict:
-        """Resized colour / jet depth (uint8, shorter side = cfg.image.resize) and the valid
-        points (M, 3) of frame i, from the cache when enabled."""
+        """Decoded inputs of frame i (see `decode_frame`), from the cache when enabled."""
         if i in self._cache:
             return self._cache[i]
         frame = self.reader.read_or_neighbour(i)
-        out: dict = {}
-        icfg = self.cfg.image
-        if "image" in self.inputs:
-            out["image"] = resize_shorter(frame.color, icfg.resize)
-        if "depth_image" in self.inputs:
-            d = frame.depth
-            if self.cfg.register_depth:
-                d = register_depth_to_color(d, self.reader.rig)
-            out["depth_image"] = resize_shorter(
-                jet_depth(d, icfg.jet_min_m, icfg.jet_max_m), icfg.resize, nearest=True
-            )
-        if "points" in self.inputs:
-            pts = depth_to_points(frame.depth, self.reader.rig.depth)
-            if self.cfg.cache and len(pts) > self.cfg.cache_points:
+        out = decode_frame(frame.color, frame.depth, self.reader.rig, self.inputs, self.cfg)
+        if self.cfg.cache:
+            pts = out.get("points")
+            if pts is not None and len(pts) > self.cfg.cache_points:
                 keep = np.random.default_rng([self.seed, i]).choice(
                     len(pts), self.cfg.cache_points, replace=False)
-                pts = pts[keep]
-            out["points"] = pts
-        if self.cfg.cache:
+                out["points"] = pts[keep]
             self._cache[i] = out
         return out
 
     def __getitem__(self, i: int) -> dict:
-        rng = np.random.default_rng([self.seed, self.epoch, int(i)])
-        dec = self._decoded(int(i))
-        sample: dict = {}
-        offsets = None
-        crop = self.cfg.image.crop
-        for key in ("image", "depth_image"):
-            if key in dec:
-                img = dec[key]
-                if offsets is None or img.shape[:2] != dec.get("image", img).shape[:2]:
-                    offsets = crop_offsets(img.shape[0], img.shape[1], crop,
-                                           rng if self.train else None)
-                y, x = offsets
-                sample[key] = to_normalized_tensor(img[y : y + crop, x : x + crop], self.cfg.image)
-        few = False
-        if "points" in dec:
-            try:
-                pts, few = sample_points(dec["points"], self.cfg.sampling, rng)
-            except FewPointsError as e:
-                name = self.reader.frames[int(i)].name
-                if self.cfg.sampling.policy == "skip":
-                    log.warning("frame %s skipped: %s", name, e)
-                    return self[(int(i) + 1) % len(self)]
-                log.warning("frame %s: %s; using zero points", name, e)
-                pts, few = np.zeros((self.cfg.sampling.num_points, 3), np.float32), True
-            sample["points"] = torch.from_numpy(pts)
+        i = int(i)
+        # training: fresh crops and points every epoch; testing: the same draw for every
+        # frame and epoch (as `fusionloc predict` makes it)
+        rng = np.random.default_rng([self.seed, self.epoch, i] if self.train else [self.seed])
+        try:
+            sample = make_sample(self._decoded(i), self.cfg, rng, self.train)
+        except FewPointsError as e:
+            name = self.reader.frames[i].name
+            if self.cfg.sampling.policy == "skip":
+                log.warning("frame %s skipped: %s", name, e)
+                return self[(i + 1) % len(self)]
+            log.warning("frame %s: %s; using zero points", name, e)
+            dec = dict(self._decoded(i))
+            dec["points"] = np.zeros((self.cfg.sampling.num_points, 3), np.float32)
+            sample = make_sample(dec, self.cfg, rng, self.train)
+            sample["few_points"] = True
         t = self.t_world[i]
         sample["target"] = torch.from_numpy(
             np.concatenate([self.norm.normalize(t), self.logq[i]]).astype(np.float32))
         sample["t"] = torch.from_numpy(t.astype(np.float32))
         sample["q"] = torch.from_numpy(self.q_world[i].astype(np.float32))
-        sample["index"] = int(i)
-        sample["few_points"] = bool(few)
+        sample["index"] = i
         return sample
+
+
+def decode_frame(color: np.ndarray | None, depth: np.ndarray | None, rig, inputs, cfg: DataConfig
+                 ) -> dict:
+    """What the inputs need from one frame, before any randomness: resized colour and jet
+    depth images (uint8, shorter side = cfg.image.resize) and the valid pseudo-LiDAR points
+    (M, 3) metres of the depth camera. color: (H, W, 3) uint8 RGB; depth: (H, W) metres."""
+    out: dict = {}
+    icfg = cfg.image
+    if "image" in inputs:
+        if color is None:
+            raise ValueError("the model needs a colour image, got none")
+        out["image"] = resize_shorter(color, icfg.resize)
+    if ("depth_image" in inputs or "points" in inputs) and depth is None:
+        raise ValueError("the model needs a depth image, got none")
+    if "depth_image" in inputs:
+        d = register_depth_to_color(depth, rig) if cfg.register_depth else depth
+        out["depth_image"] = resize_shorter(
+            jet_depth(d, icfg.jet_min_m, icfg.jet_max_m), icfg.resize, nearest=True)
+    if "points" in inputs:
+        out["points"] = depth_to_points(depth, rig.depth)
+    return out
+
+
+def make_sample(dec: dict, cfg: DataConfig, rng: np.random.Generator, train: bool) -> dict:
+    """Crops (random with rng when training, centred otherwise; one offset for both images)
+    and point sampling of a decoded frame -> tensors. Raises FewPointsError."""
+    sample: dict = {}
+    crop = cfg.image.crop
+    offsets = None
+    for key in ("image", "depth_image"):
+        if key in dec:
+            img = dec[key]
+            if offsets is None or img.shape[:2] != dec.get("image", img).shape[:2]:
+                offsets = crop_offsets(img.shape[0], img.shape[1], crop, rng if train else None)
+            y, x = offsets
+            sample[key] = to_normalized_tensor(img[y : y + crop, x : x + crop], cfg.image)
+    few = False
+    if "points" in dec:
+        pts, few = sample_points(dec["points"], cfg.sampling, rng)
+        sample["points"] = torch.from_numpy(pts)
+    sample["few_points"] = bool(few)
+    return sample
 
 
 def worker_init(worker_id: int) -> None:

@@ -1,0 +1,210 @@
+"""fusionloc train / eval / predict / report / protocol on tiny synthetic scenes: files,
+checkpoints, resume, fine-tuning, predict == eval, and the clear errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from fusionloc.checkpoint import load_checkpoint
+from fusionloc.cli import main
+from fusionloc.data import SevenScenesReader
+from fusionloc.poses import PoseNormalization
+from fusionloc.report import make_table
+from fusionloc.testing import write_box_dataset
+
+TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
+        "32", "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size",
+        "8", "--workers", "0", "--lr", "1e-3", "--no-progress"]
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    return write_box_dataset(tmp_path_factory.mktemp("tr") / "box", frames=12, seed=1)
+
+
+@pytest.fixture(scope="module")
+def run(scene, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "fl"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["train", "--data", str(scene), "--model", "fusionloc", "--epochs", "2",
+                   "--out", str(out), *TINY])
+    assert rc == 0
+    return out
+
+
+def test_train_outputs(run, scene):
+    for f in ("config.json", "metrics.csv", "last.pt", "best.pt", "best.json"):
+        assert (run / f).is_file(), f
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["model"] == "fusionloc" and cfg["model_config"]["backbone"] == "resnet18"
+    rows = list(csv.DictReader(open(run / "metrics.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2]
+    assert all(float(r["val_median_translation_m"]) > 0 for r in rows)
+    ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
+    assert ck["epoch"] == 1 and ck["model_config"]["feat_dim"] == 32
+    norm = PoseNormalization.from_dict(ck["normalization"])
+    train_t = SevenScenesReader(scene, "train").poses[:, :3, 3]
+    np.testing.assert_allclose(norm.mean, train_t.mean(0), atol=1e-9)
+
+
+def test_resume_continues_with_optimiser_state(run, scene, tmp_path):
+    import shutil
+
+    r2 = tmp_path / "resumed"
+    shutil.copytree(run, r2)
+    before = load_checkpoint(r2 / "last.pt")
+    steps_before = before["optimizer"]["state"][0]["step"].item()
+    assert main(["train", "--data", str(scene), "--model", "fusionloc", "--epochs", "3",
+                 "--out", str(r2), "--resume", *TINY]) == 0
+    after = load_checkpoint(r2 / "last.pt")
+    assert after["epoch"] == 2
+    assert after["optimizer"]["state"][0]["step"].item() == steps_before * 3 / 2  # 3 epochs
+    rows = list(csv.DictReader(open(r2 / "metrics.csv")))
+    assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
+
+
+def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),
+                 "--out", str(out), "--workers", "0", "--no-progress"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("median_translation_m", "median_rotation_deg", "mean_translation_m",
+              "mean_rotation_deg", "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg",
+              "baseline_mean_position_median_translation_m"):
+        assert isinstance(m[k], float), k
+    assert m["frames"] == 12 and m["model"] == "fusionloc" and m["dataset"]["synthetic"] is False
+    rows = list(csv.DictReader(open(out / "predictions.csv")))
+    assert len(rows) == 12 and rows[0]["frame"] == "seq-03/frame-000000"
+    for png in ("error_cdf.png", "trajectory_top.png", "errors_along.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    capsys.readouterr()
+    stem = scene / "seq-03" / "frame-000005"
+    assert main(["predict", "--checkpoint", str(run / "best.pt"), "--color",
+                 f"{stem}.color.png", "--depth", f"{stem}.depth.png", "--json"]) == 0
+    pred = json.loads(capsys.readouterr().out)
+    row = rows[5]
+    t = [float(row[k]) for k in ("tx_pred", "ty_pred", "tz_pred")]
+    q = [float(row[k]) for k in ("qw_pred", "qx_pred", "qy_pred", "qz_pred")]
+    np.testing.assert_allclose(pred["t"], t, atol=1e-4)
+    np.testing.assert_allclose(np.abs(np.dot(pred["q_wxyz"], q)), 1.0, atol=1e-5)
+    T = np.array(pred["T_world_cam"])
+    np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6)
+
+
+def test_report_with_paper_numbers(run, scene, tmp_path, capsys):
+    ev = tmp_path / "ev2"
+    assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),
+                 "--out", str(ev), "--workers", "0", "--no-progress"]) == 0
+    assert main(["report", str(ev), "--out", str(tmp_path / "rep")]) == 0
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "FusionLoc (ours)" in md and "box" in md
+    assert (tmp_path / "rep" / "report.csv").is_file()
+    rows = [{"scene": "chess", "synthetic": False, "model": "fusionloc",
+             "median_translation_m": 0.5, "median_rotation_deg": 9.0, "baseline_m": 1.0},
+            {"scene": "fire", "synthetic": False, "model": "fusionloc",
+             "median_translation_m": 0.7, "median_rotation_deg": 11.0, "baseline_m": 1.2}]
+    table = make_table(rows)
+    assert "FusionLoc (paper)" in table and "0.14 m, 4.79°" in table and "0.31 m, 10.70°" in table
+    assert "| **average** | 0.60 m, 10.00° | 0.23 m, 7.74° |" in table
+    assert main(["report", str(tmp_path / "nothing")]) == 2
+    assert "neither a folder nor a metrics.json" in capsys.readouterr().err
+
+
+def test_init_fine_tunes_and_stores_new_normalization(run, tmp_path):
+    other = write_box_dataset(tmp_path / "other", frames=6, seed=9)
+    out = tmp_path / "ft"
+    assert main(["train", "--data", str(other), "--model", "fusionloc", "--epochs", "1",
+                 "--init", str(run / "best.pt"), "--out", str(out), "--feat-dim", "64",
+                 *TINY[:4], *TINY[8:]]) == 0
+    ck = load_checkpoint(out / "last.pt")
+    assert ck["model_config"]["feat_dim"] == 32  # the architecture of the initial checkpoint
+    t = SevenScenesReader(other, "train").poses[:, :3, 3]
+    np.testing.assert_allclose(ck["normalization"]["mean"], t.mean(0), atol=1e-9)
+
+
+def test_heldout_validation(scene, tmp_path):
+    out = tmp_path / "ho"
+    assert main(["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs", "1",
+                 "--val-split", "heldout", "--val-fraction", "0.25", "--out", str(out),
+                 *TINY]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert (cfg["train_frames"], cfg["val_frames"]) == (18, 6)
+
+
+def test_protocol_runs_each_pair_once(tmp_path, capsys):
+    root = tmp_path / "root"
+    write_box_dataset(root / "s1", frames=4, seed=1)
+    write_box_dataset(root / "s2", frames=4, seed=2)
+    args = ["protocol", "--root", str(root), "--models", "pointnet_pose", "--epochs", "1",
+            "--out", str(tmp_path / "proto"), *TINY]
+    assert main(args) == 0
+    md = (tmp_path / "proto" / "report.md").read_text()
+    assert "| s1 " in md and "| s2 " in md and "**average**" in md
+    m1 = (tmp_path / "proto" / "s1" / "pointnet_pose" / "eval_test" / "metrics.json").stat()
+    assert main(args) == 0  # resumable: finished pairs are skipped
+    m2 = (tmp_path / "proto" / "s1" / "pointnet_pose" / "eval_test" / "metrics.json").stat()
+    assert m1.st_mtime_ns == m2.st_mtime_ns
+
+
+def _err(capsys, argv) -> str:
+    capsys.readouterr()
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "Traceback" not in err and err.count("\n") <= 2, err
+    return err
+
+
+def test_clear_errors(run, scene, tmp_path, capsys):
+    # checkpoint of another model
+    err = _err(capsys, ["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs",
+                        "1", "--init", str(run / "best.pt"), "--out", str(tmp_path / "x"), *TINY])
+    assert "of model 'fusionloc', but 'pointnet_pose' was asked for" in err
+    # corrupt checkpoint
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00not a checkpoint")
+    err = _err(capsys, ["eval", "--data", str(scene), "--checkpoint", str(bad)])
+    assert "bad.pt: cannot read checkpoint" in err
+    torch.save({"weights": torch.zeros(1)}, tmp_path / "other.pt")
+    err = _err(capsys, ["eval", "--data", str(scene), "--checkpoint", str(tmp_path / "other.pt")])
+    assert "not a fusionloc checkpoint" in err
+    # dataset without the requested split
+    nosplit = write_box_dataset(tmp_path / "nosplit", frames=2)
+    (nosplit / "TestSplit.txt").unlink()
+    err = _err(capsys, ["eval", "--data", str(nosplit), "--checkpoint", str(run / "best.pt")])
+    assert "TestSplit.txt: split file not found" in err and "no 'test' split" in err
+    # unknown model, existing run without --resume, resume without a run
+    err = _err(capsys, ["train", "--data", str(scene), "--model", "atloc", "--out",
+                        str(tmp_path / "y"), *TINY])
+    assert "unknown model 'atloc'; known:" in err
+    err = _err(capsys, ["train", "--data", str(scene), "--out", str(run), *TINY])
+    assert "already holds a run" in err
+    err = _err(capsys, ["train", "--data", str(scene), "--out", str(tmp_path / "z"), "--resume",
+                        *TINY])
+    assert "last.pt: checkpoint not found" in err
+    # ImageNet weights that cannot be had
+    err = _err(capsys, ["train", "--data", str(scene), "--model", "posenet", "--out",
+                        str(tmp_path / "w"), *TINY[:2], "--pretrained", "/nonexistent.pth",
+                        *TINY[4:]])
+    assert "nonexistent.pth: pretrained weights file not found" in err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a GPU is present")
+def test_cuda_without_gpu(scene, tmp_path, capsys):
+    err = _err(capsys, ["train", "--data", str(scene), "--device", "cuda", "--out",
+                        str(tmp_path / "c"), *TINY])
+    assert "--device cuda was asked for but no CUDA GPU is available" in err
