@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import resource
 import sys
 import tempfile
 import time
@@ -122,13 +123,16 @@ def degrade_throughput(frames: int, workers: int) -> float:
         src.mkdir()
         make_dataset(src, frames)
         n = 2 * (frames // 2)
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         degrade_dataset(src, dst, "kinect_v1", {}, workers=workers, progress=False)
         dt = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu_ms = 1e3 * ((r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)) / n
     fps = n / dt
-    print(f"{fps:8.1f} frames/s  simloc degrade --sensor kinect_v1, {n} frames, {workers} workers",
-          flush=True)
-    return fps
+    print(f"{fps:8.1f} frames/s  simloc degrade --sensor kinect_v1, {n} frames, {workers} workers "
+          f"({cpu_ms:.1f} ms CPU per frame in the workers)", flush=True)
+    return fps, cpu_ms
 
 
 def machine() -> str:
@@ -161,8 +165,12 @@ def main() -> int:
              "| what | ms/frame |", "|---|---|"]
     lines += [f"| {name} | {ms:.2f} |" for name, ms in rows]
     if fps is not None:
+        fps, cpu_ms = fps
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
         lines += ["", f"`simloc degrade --sensor kinect_v1` end to end ({2 * (args.frames // 2)} frames, "
-                      f"2 worker processes): **{fps:.0f} frames/s**."]
+                      f"2 worker processes): **{fps:.0f} frames/s** wall clock (1-min load average "
+                      f"{load:.1f} when it finished); the workers used {cpu_ms:.1f} ms of CPU per "
+                      f"frame, i.e. {2000 / cpu_ms:.0f} frames/s when both cores are free."]
     text = "\n".join(lines) + "\n"
     print()
     print(text)
