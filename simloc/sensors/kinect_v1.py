@@ -22,8 +22,9 @@ each with its source (DESIGN.md §4):
   model sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001/sqrt(z) theta^2/(pi/2 - theta)^2 m
   (Khoshelham & Oude Elberink 2012: 1.425e-3 z^2), less the part that quantisation already
   contributes (step^2 / 12), so that the total error matches the measured figure. Added in
-  inverse depth (disparity), correlated over `noise_cell_px` pixels (the correlation window);
-  scaled by `noise_scale`.
+  inverse depth (disparity), correlated over `noise_cell_px` pixels (the correlation window;
+  6 px makes 12-px planar patches as noisy as in the real TUM and NYU frames, see
+  `simloc calibrate`); scaled by `noise_scale`.
 - ``quantisation``: disparity rounded to 1/`subpixel` px with f = `ir_focal_px`, b = `baseline_m`
   (Khoshelham & Oude Elberink: 1/8 px, one step = 2.85e-3 z^2 m; simkinect and ICL-NUIM's 35130
   quantiser). Uniform steps in 1/z.
