@@ -24,6 +24,10 @@ def configure_gl(platform: str | None = None) -> str:
     if platform is not None and platform not in PLATFORMS:
         raise GLUnavailableError(f"unknown GL platform {platform!r}; choose one of {', '.join(PLATFORMS)}")
     env = os.environ.get("PYOPENGL_PLATFORM")
+    if platform is None and env and env not in PLATFORMS:
+        raise GLUnavailableError(
+            f"PYOPENGL_PLATFORM={env} is not a headless platform simloc supports; use osmesa or egl"
+        )
     chosen = platform or env or "osmesa"
     if "OpenGL" in sys.modules and env != chosen:
         raise GLUnavailableError(
