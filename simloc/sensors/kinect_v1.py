@@ -264,6 +264,8 @@ def simulate(
     if not np.isfinite(z.max(initial=0.0)):
         z[~np.isfinite(z)] = 0.0
     flags = None if material_flags is None else np.asarray(material_flags, dtype=np.uint8)
+    if flags is not None and (not p.on("materials") or not flags.any()):
+        flags = None  # nothing to mask: skip resampling the flags
     lateral = p.on("lateral") and s > 0 and p.lateral_sigma_px > 0
     noise = p.on("noise") and s > 0
     quant = p.on("quantisation")
