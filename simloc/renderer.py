@@ -17,6 +17,21 @@ from simloc.gl import configure_gl, gl_error
 from simloc.scene import SceneGeometry, alpha_to_flags
 
 
+def _disable_multisampling(pyrender, GL) -> None:
+    """pyrender renders offscreen framebuffers (EGL) with 4x MSAA, whose resolved depth is a
+    sample's depth, not the pixel centre's: millimetres off on slanted surfaces. Asking for 0
+    samples makes its 'multisample' buffers ordinary ones, so EGL depth is exact like OSMesa's."""
+    mod = pyrender.renderer
+    if getattr(mod, "_simloc_no_msaa", False):
+        return
+
+    def storage(target, samples, fmt, width, height):
+        GL.glRenderbufferStorageMultisample(target, 0, fmt, width, height)
+
+    mod.glRenderbufferStorageMultisample = storage
+    mod._simloc_no_msaa = True
+
+
 class Renderer:
     """Renders one scene from arbitrary poses at a fixed resolution."""
 
@@ -29,6 +44,7 @@ class Renderer:
         except Exception as e:  # ImportError, or OSError from a missing libOSMesa.so
             raise gl_error(self.platform, e) from None
         self._pyrender, self._GL = pyrender, GL
+        _disable_multisampling(pyrender, GL)
         self.width, self.height = int(width), int(height)
         self.znear, self.zfar = znear, zfar
         tex = pyrender.Texture(
