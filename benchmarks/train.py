@@ -1,0 +1,124 @@
+"""Training throughput on the CPU: samples/s of one training step (forward, backward, Adam)
+for each model at 224 px (paper) and at a CPU-friendly size, the data loader's own
+samples/s, FusionLoc's step time relative to ResNet34 alone, and predict latency at batch 1.
+
+    .venv/bin/python benchmarks/train.py [--data SCENE] [--batch 16] [--steps 3] [--quick]
+
+Without --data a small box-room scene with analytic depth is written to a temporary folder
+(640x480 frames, so decoding costs what it costs on 7-Scenes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from fusionloc.data import SevenScenesReader
+from fusionloc.dataset import DataConfig, PoseDataset, worker_init
+from fusionloc.losses import MapNetLoss
+from fusionloc.models import ModelConfig, build_model
+from fusionloc.models.backbones import ResNetTrunk
+from fusionloc.pointcloud import SamplingConfig
+from fusionloc.pointnet2 import PointNetConfig
+from fusionloc.poses import PoseNormalization
+from fusionloc.testing import write_box_dataset
+from fusionloc.transforms import ImageConfig
+
+warnings.simplefilter("ignore")
+
+
+def fake_batch(B, S, N):
+    return {"image": torch.randn(B, 3, S, S), "depth_image": torch.randn(B, 3, S, S),
+            "points": torch.rand(B, N, 3) * torch.tensor([3.0, 2.0, 4.0])}
+
+
+def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool = False) -> float:
+    crit = MapNetLoss()
+    opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=1e-4)
+    model.train()
+    B = next(iter(batch.values())).shape[0]
+    target = torch.zeros(B, 6)
+
+    def one():
+        opt.zero_grad()
+        y = model(batch["image"]) if trunk_only else model(batch)
+        loss = y.square().mean() if trunk_only else crit(y, target)
+        loss.backward()
+        opt.step()
+
+    one()
+    t = time.perf_counter()
+    for _ in range(steps):
+        one()
+    return B * steps / (time.perf_counter() - t)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="CPU-friendly size only")
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {a.batch}")
+    configs = [("cpu-friendly: resnet18, 64 px, 512 points, small PointNet++", 64, 512,
+                ModelConfig(backbone="resnet18", pretrained="none", feat_dim=512, fusion_dim=512,
+                            point=PointNetConfig.small()))]
+    if not a.quick:
+        configs.insert(0, ("paper: resnet34, 224 px, 1024 points, SSG PointNet++", 224, 1024,
+                           ModelConfig(pretrained="none")))
+    for title, S, N, cfg in configs:
+        print(f"\n### {title}\n\n| model | training samples/s |\n|---|---|")
+        batch = fake_batch(a.batch, S, N)
+        rates = {}
+        for name in ["fusionloc", "pointnet_pose", "depth_posenet", "posenet", "rgbd_posenet"]:
+            rates[name] = step_rate(build_model(name, cfg), batch, a.steps)
+            print(f"| {name} | {rates[name]:.1f} |")
+        trunk = torch.nn.Sequential(ResNetTrunk(cfg.backbone, "none"))
+        rates["trunk"] = step_rate(trunk, batch, a.steps, trunk_only=True)
+        print(f"| {cfg.backbone} alone (no head) | {rates['trunk']:.1f} |")
+        print(f"\nFusionLoc step time / {cfg.backbone} alone: "
+              f"{rates['trunk'] / rates['fusionloc']:.2f}x "
+              f"(+{(rates['trunk'] / rates['fusionloc'] - 1) * 100:.0f} %)")
+        m = build_model("fusionloc", cfg).eval()
+        one = fake_batch(1, S, N)
+        with torch.no_grad():
+            m(one)
+            t = time.perf_counter()
+            for _ in range(5):
+                m(one)
+        print(f"FusionLoc inference latency at batch 1: {(time.perf_counter() - t) / 5 * 1000:.1f} ms")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(a.data) if a.data else write_box_dataset(
+            Path(tmp) / "box", train_sequences=1, test_sequences=1, frames=96, width=640,
+            height=480)
+        reader = SevenScenesReader(root, "train")
+        print(f"\n### data loader ({reader.rig.width}x{reader.rig.height} frames, "
+              f"{a.workers} workers)\n\n| pipeline | samples/s |\n|---|---|")
+        for label, inputs, S, N in [("fusionloc inputs, 224 px, 1024 points", ("image", "points"),
+                                     224, 1024),
+                                    ("fusionloc inputs, 64 px, 512 points", ("image", "points"),
+                                     64, 512),
+                                    ("jet depth image, 64 px", ("depth_image",), 64, 512)]:
+            cfg = DataConfig(image=ImageConfig.for_size(S), sampling=SamplingConfig(num_points=N))
+            ds = PoseDataset(reader, inputs, cfg, PoseNormalization.fit(reader.poses[:, :3, 3]),
+                             train=True)
+            loader = DataLoader(ds, batch_size=16, num_workers=a.workers,
+                                worker_init_fn=worker_init, shuffle=True)
+            t = time.perf_counter()
+            n = sum(len(b["index"]) for b in loader)
+            print(f"| {label} | {n / (time.perf_counter() - t):.1f} |")
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()
