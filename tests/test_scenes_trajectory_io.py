@@ -1,0 +1,122 @@
+"""Trajectory import: 7-Scenes sequence folders and TUM files round-trip; replayed renders
+write exactly the given poses."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import trimesh
+
+from simloc.geometry import axis_angle_to_rotation
+from simloc.sevenscenes import read_pose, read_split
+from simloc.trajectory_io import (
+    Trajectory,
+    TrajectoryError,
+    load_replay,
+    read_sevenscenes_sequence,
+    read_trajectory,
+    read_tum,
+    write_tum,
+)
+from tests.conftest import run_cli
+
+
+def _poses(n, rng, center=(0.0, 0.0, 0.3), radius=2.5):
+    """Poses on a ring around `center`, looking roughly at it, with random tilts."""
+    from simloc.geometry import look_at
+
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 0.3)
+    out = []
+    for t in a:
+        eye = np.array([center[0] + radius * np.cos(t), center[1] + radius * np.sin(t), 1.0 + rng.uniform(-0.2, 0.2)])
+        T = look_at(eye, center)
+        T[:3, :3] = T[:3, :3] @ axis_angle_to_rotation(rng.normal(0, 0.05, 3))
+        out.append(T)
+    return np.stack(out)
+
+
+def _write_real_7scenes_pose(path, T):
+    """As the real files: tab-separated with a trailing tab, CRLF, 3-digit exponents."""
+    def fmt(v):
+        m, e = f"{v:.7e}".split("e")
+        return f"{m}e{int(e):+04d}"
+    path.write_bytes("".join("\t".join(fmt(v) for v in row) + "\t\r\n" for row in T).encode())
+
+
+def test_sevenscenes_folder_round_trip(tmp_path):
+    rng = np.random.default_rng(0)
+    T = _poses(7, rng)
+    seq = tmp_path / "seq-01"
+    seq.mkdir()
+    for i, Ti in enumerate(T):
+        _write_real_7scenes_pose(seq / f"frame-{i:06d}.pose.txt", Ti)
+    (seq / "frame-000000.color.png").write_bytes(b"")  # other files are ignored
+    got = read_sevenscenes_sequence(seq)
+    np.testing.assert_allclose(got.T_world_cam, T, atol=5e-7)  # 8 significant digits in the files
+    raw = (seq / "frame-000000.pose.txt").read_bytes().decode()
+    assert re.search(r"\de[+-]\d{3}\t\r\n", raw)  # the test file really has the quirks
+    assert read_trajectory(seq).T_world_cam.shape == (7, 4, 4)
+
+
+def test_tum_round_trip(tmp_path):
+    rng = np.random.default_rng(1)
+    T = _poses(25, rng)
+    ts = 1305031102.175304 + np.arange(25) / 30.0
+    write_tum(tmp_path / "traj.txt", Trajectory(T, ts))
+    got = read_tum(tmp_path / "traj.txt")
+    np.testing.assert_allclose(got.T_world_cam, T, atol=1e-8)
+    np.testing.assert_allclose(got.timestamps, ts, atol=1e-6)
+    # the TUM convention: translation then quaternion (qx qy qz qw), scalar last
+    line = (tmp_path / "traj.txt").read_text().splitlines()[1].split()
+    from simloc.geometry import rotation_to_quaternion
+
+    q = rotation_to_quaternion(T[0, :3, :3])
+    np.testing.assert_allclose([float(x) for x in line[1:4]], T[0, :3, 3], atol=1e-8)
+    np.testing.assert_allclose([float(x) for x in line[4:8]], [q[1], q[2], q[3], q[0]], atol=1e-8)
+
+
+def test_trajectory_errors_name_the_file_and_line(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("# header\n0 1 2 3 0 0 0 1\n1 2 3\n")
+    with pytest.raises(TrajectoryError, match=r"bad\.txt:3: expected 8 numbers"):
+        read_tum(bad)
+    (tmp_path / "empty.txt").write_text("# only comments\n")
+    with pytest.raises(TrajectoryError, match="no poses"):
+        read_tum(tmp_path / "empty.txt")
+    (tmp_path / "noposes").mkdir()
+    with pytest.raises(TrajectoryError, match="no frame-XXXXXX.pose.txt"):
+        read_trajectory(tmp_path / "noposes")
+    with pytest.raises(TrajectoryError, match="not found"):
+        read_trajectory(tmp_path / "nothing")
+
+
+def test_replay_renders_exactly_the_given_poses(tmp_path):
+    box = trimesh.creation.box(extents=[1.0, 0.8, 0.6])
+    box.apply_translation([0, 0, 0.3])
+    box.export(tmp_path / "box.ply")
+    rng = np.random.default_rng(2)
+    T1, T2 = _poses(6, rng), _poses(4, rng, radius=2.0)
+    write_tum(tmp_path / "a.txt", Trajectory(T1))
+    seq = tmp_path / "given" / "seq-01"
+    seq.mkdir(parents=True)
+    for i, Ti in enumerate(T2):
+        _write_real_7scenes_pose(seq / f"frame-{i:06d}.pose.txt", Ti)
+    out = tmp_path / "out"
+    run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "a.txt", "--trajectory", seq,
+            "--width", 64, "--height", 48, "--workers", 1, "--out", out, "--no-progress")
+    given = [read_tum(tmp_path / "a.txt").T_world_cam, read_sevenscenes_sequence(seq).T_world_cam]
+    for k, G in enumerate(given, 1):
+        files = sorted((out / f"seq-{k:02d}").glob("*.pose.txt"))
+        assert len(files) == len(G)
+        W = np.stack([read_pose(f) for f in files])
+        np.testing.assert_allclose(W, G, rtol=0, atol=1e-9)  # written = given (to the file's 11 digits)
+    assert read_split(out / "TestSplit.txt") == [2] and read_split(out / "TrainSplit.txt") == [1]
+    # a whole 7-Scenes scene folder keeps its sequence numbers and its test split
+    (tmp_path / "given" / "TestSplit.txt").write_text("sequence1\r\n")
+    rep = load_replay([str(tmp_path / "given")])
+    assert list(rep.sequences) == [1] and rep.test == [1]
+    p = run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", seq, "--frames", 10, "--out",
+                tmp_path / "o2", check=False)
+    assert p.returncode == 2 and "--frames cannot be combined with --trajectory" in p.stderr
