@@ -29,14 +29,19 @@ from simloc.sensors.kinect_v1 import DEPTH_EFFECTS, KinectV1Params, simulate  # 
 from simloc.sensors.synthetic import K_KINECT, room_view  # noqa: E402
 
 
-def median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median CPU time (this process) of fn(), milliseconds.
+
+    On a shared machine the CPU time is the fairer figure: it leaves out the time the process
+    waited for a core."""
     fn()  # warm caches
-    ts = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(ts))
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(wall)), 1e3 * float(np.median(cpu))
 
 
 def colour_frame(h=480, w=640) -> np.ndarray:
@@ -68,8 +73,9 @@ def per_frame(repeats: int) -> list[tuple[str, float]]:
     ]
     out = []
     for name, fn in rows:
-        out.append((name, median_ms(fn, repeats)))
-        print(f"{out[-1][1]:8.2f} ms/frame  {name}", flush=True)
+        wall, cpu = median_ms(fn, repeats)
+        out.append((name, wall, cpu))
+        print(f"{wall:8.2f} ms/frame wall {cpu:8.2f} ms CPU  {name}", flush=True)
     return out
 
 
@@ -161,9 +167,10 @@ def main() -> int:
     lines = ["## sensors", "",
              f"`.venv/bin/python benchmarks/sensors.py --repeats {args.repeats} --frames {args.frames}`"
              f" on {machine()}; one 640x480 frame, one core, OpenCV 1 thread, median of "
-             f"{args.repeats} runs.", "",
-             "| what | ms/frame |", "|---|---|"]
-    lines += [f"| {name} | {ms:.2f} |" for name, ms in rows]
+             f"{args.repeats} runs; 1-min load average {os.getloadavg()[0]:.1f} at the end (the machine "
+             "is shared: the CPU-time column leaves out waiting for a core).", "",
+             "| what | ms/frame (wall clock) | ms/frame (CPU time) |", "|---|---|---|"]
+    lines += [f"| {name} | {wall:.2f} | {cpu:.2f} |" for name, wall, cpu in rows]
     if fps is not None:
         fps, cpu_ms = fps
         load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
