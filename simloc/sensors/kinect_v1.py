@@ -219,9 +219,13 @@ def _shadows_from_inv(inv: np.ndarray, fb: float) -> np.ndarray:
     u, _ = _pixel_grid(h, w)
     p = u - np.float32(fb) * inv
     reach = int(np.ceil(fb * float(inv.max()))) + 2  # no occluder lies further right than this
-    # m[:, u] = min(p[:, u : u + reach]): a 1 x reach erosion anchored at its left end
-    m = cv2.erode(p, np.ones((1, reach), np.uint8), anchor=(0, 0),
-                  borderType=cv2.BORDER_CONSTANT, borderValue=float("inf"))
+    # m[:, u] = min(p[:, u : u + span]), the span doubling until it covers `reach`. In place:
+    # m[u] is written before m[u + span] is, and is read no more in this step.
+    m = p.copy()
+    span = 1
+    while span < reach and span < w:
+        cv2.min(m[:, :-span], m[:, span:], dst=m[:, :-span])
+        span *= 2
     out = np.zeros((h, w), dtype=bool)
     np.less(m[:, 1:], p[:, :-1] - np.float32(1e-3), out=out[:, :-1])
     out &= inv > 0
