@@ -169,5 +169,5 @@ def _draw(built, trajs, chosen, shots, stats: PreviewStats, out: Path, dmin: flo
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0), frameon=False)
     fig.suptitle(f"{spec.name}: {spec.description}", fontsize=11)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, bbox_inches="tight")
+    fig.savefig(out, bbox_inches="tight", dpi=80)
     plt.close(fig)

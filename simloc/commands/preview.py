@@ -39,6 +39,7 @@ def run(args) -> int:
     st = make_preview(args.scene, out, views=args.views, width=args.width, height=args.height, seed=args.seed,
                       gl=args.gl, mesh_options=opts)
     valid = ", ".join(f"{100 * v:.0f}%" for v in st.valid)
-    print(f"wrote {out}: {len(st.views)} views of {st.scene} (depth in range: {valid}); "
+    n = len(st.views)
+    print(f"wrote {out}: {n} view{'' if n == 1 else 's'} of {st.scene} (depth in range: {valid}); "
           f"{st.sequences} sequences, min clearance {st.min_clearance:.2f} m")
     return 0
