@@ -264,7 +264,7 @@ def simulate(
     fb = fx * p.baseline_m  # image-geometry disparity (px) per inverse metre
     s = float(p.noise_scale)
     f32 = np.float32
-    z = np.where(z0 > 0, z0, 0).astype(np.float32, copy=False)  # NaN and <= 0: nothing hit
+    z = np.fmax(np.asarray(z0, dtype=np.float32), f32(0.0))  # NaN and <= 0: nothing hit
     if not np.isfinite(z.max(initial=0.0)):
         z[~np.isfinite(z)] = 0.0
     flags = None if material_flags is None else np.asarray(material_flags, dtype=np.uint8)
@@ -294,12 +294,11 @@ def simulate(
         inv = np.divide(f32(1.0), z, out=np.zeros_like(z), where=z > 0)
         if lateral:  # shift where each pixel samples the scene
             sig = f32(s) * (f32(p.lateral_sigma_px) + f32(p.lateral_angle_coef) * tan_like)
+            sig *= f32(_mean_gain(c))  # upsampling loses variance: restored on average
             shift = byte_normal(sig.shape + (2,), rng)
             shift[..., 0] *= sig
             shift[..., 1] *= sig
-            # one 2-channel map; upsampling loses variance, restored on average (a position jitter)
-            mxy = upsample(shift, h, w, c)
-            mxy *= f32(_mean_gain(c))
+            mxy = upsample(shift, h, w, c)  # one 2-channel map for cv2.remap
             mxy += _pixel_grid2(h, w)
             inv = cv2.remap(inv, mxy, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
             if flags is not None:
@@ -317,8 +316,9 @@ def simulate(
         if p.on("edges"):
             k3 = np.ones((3, 3), np.uint8)
             mx3 = cv2.dilate(inv, k3)
-            mn3 = cv2.erode(np.where(valid, inv, f32(1e6)), k3)
-            jump = (mx3 - mn3 > jump_inv) & valid
+            mn3 = cv2.erode(inv, k3)
+            # a jump between valid pixels (windows that touch a hole are left to the hole)
+            jump = (mx3 - mn3 > jump_inv) & (mn3 > 0)
             invalid |= jump
             if s > 0 and p.edge_ragged_prob > 0:
                 ring = cv2.dilate(jump.view(np.uint8), k3).view(bool) & ~invalid
@@ -334,7 +334,7 @@ def simulate(
             if quant:  # quantisation supplies step^2 / 12 of the measured variance
                 q = z2 * f32(step_inv)
                 sig_z = np.sqrt(np.maximum(sig_z * sig_z - q * q / f32(12.0), f32(0.0)))
-            inv = inv + correlated_normal((h, w), c, rng, f32(s) * sig_z / z2)
+            inv += correlated_normal((h, w), c, rng, f32(s) * sig_z / z2)
         if quant:
             inv = np.rint(inv * f32(1.0 / step_inv)) * f32(step_inv)
         valid = inv > 0
