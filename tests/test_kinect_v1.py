@@ -261,3 +261,17 @@ def test_bad_inputs_raise():
     out = simulate(np.full((48, 64), np.nan, np.float32), K_KINECT, KinectV1Params(),
                    np.random.default_rng(0))
     assert (out == 0).all()
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (7, 5), (3, 700), (121, 161)])
+@pytest.mark.parametrize("cell", [1, 2, 6, 7])
+def test_any_image_size_and_noise_cell(shape, cell):
+    h, w = shape
+    K = np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]])
+    d = np.full(shape, 2.0, np.float32)
+    d[h // 3:2 * h // 3, w // 3:2 * w // 3] = 1.2
+    flags = np.zeros(shape, np.uint8)
+    flags[0, 0] = FLAG_SPECULAR
+    out = simulate(d, K, KinectV1Params(noise_cell_px=cell, right_columns=0), np.random.default_rng(0), flags)
+    assert out.shape == shape and out.dtype == np.float32 and out[0, 0] == 0
+    assert np.isfinite(out).all() and ((out == 0) | ((out >= 0.8) & (out <= 4.0))).all()

@@ -78,7 +78,8 @@ def drift(seed: int, sequence: int, t_s: float, channel: int) -> float:
 def vignette_map(h: int, w: int, k: float) -> np.ndarray:
     """(H, W) float32 radial fall-off 1 - k r^2, r = 1 at the corners."""
     v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    r2 = ((u - (w - 1) / 2) ** 2 + (v - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+    corner2 = max(((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2, 1e-12)
+    r2 = ((u - (w - 1) / 2) ** 2 + (v - (h - 1) / 2) ** 2) / corner2
     return (1.0 - k * r2).astype(np.float32)
 
 

@@ -173,6 +173,8 @@ def _rays(h: int, w: int, fx: float, fy: float, cx: float, cy: float):
 
 def _slope(z: np.ndarray, axis: int) -> np.ndarray:
     """One-sided difference of smaller magnitude (does not straddle discontinuities or holes)."""
+    if z.shape[axis] < 2:
+        return np.zeros_like(z)
     d = np.diff(z, axis=axis)
     if axis == 1:
         a, b = d[:, :-1], d[:, 1:]
