@@ -150,6 +150,14 @@ def test_degrade_errors(tmp_path, capsys):
     assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "o"), "--off", "nope"]) == 2
     assert "unknown effect" in capsys.readouterr().err
     assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "o"), "--sensor", "nope"]) == 2
+    assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "o"), "--sensor-param", "x"]) == 2
+    assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "o"),
+                 "--sensor-param", "no_such_param=1"]) == 2
+    assert "unknown parameter" in capsys.readouterr().err
+    assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "p"), "--workers", "1",
+                 "--sensor-param", "max_depth=2.5", "--near-mode"]) == 0
+    params = json.loads((tmp_path / "p" / "manifest.json").read_text())["sensor"]["params"]
+    assert params["max_depth"] == 2.5 and params["near_mode"] is True
     (src / "seq-01" / f"{frame_stem(0)}.depth.ideal.png").unlink()
     assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "o2")]) == 2
     assert "depth.ideal.png" in capsys.readouterr().err

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -27,6 +28,9 @@ def add_arguments(p) -> None:
     p.add_argument("--off", nargs="+", action="extend", default=[], metavar="EFFECT",
                    help="switch effects off by name, e.g. --off shadows grazing")
     p.add_argument("--near-mode", action="store_true", help="Kinect near mode (0.4-3.0 m)")
+    p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other sensor parameter (repeatable, JSON values), e.g. "
+                        "--sensor-param edge_jump_px=2 --sensor-param max_depth=3.5")
     p.add_argument("--workers", type=int, default=2, help="worker processes")
 
 
@@ -34,6 +38,14 @@ def run(args) -> int:
     from simloc.degrade import degrade_dataset
 
     params: dict = {}
+    for text in args.sensor_param:
+        key, eq, value = text.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--sensor-param expects KEY=VALUE, got {text!r}")
+        try:
+            params[key] = json.loads(value)
+        except json.JSONDecodeError:
+            params[key] = value
     if args.noise_scale is not None:
         params["noise_scale"] = args.noise_scale
     if args.off:
