@@ -12,7 +12,6 @@ import tomllib
 
 from simloc.errors import SimlocError
 
-
 CAMERA_VIEWS = ("outward", "inward", "ahead")
 
 
