@@ -7,6 +7,7 @@ Modes:
   distance), and render V views: fraction of pixels that hit geometry and that lie in 0.8-4 m.
 - {"mode": "mesh", "path": P, "options": {...}, "views": V, "size": [W, H]}: a mesh-file scene:
   rendered depth against trimesh ray casting, rendered colours, clearance along its paths.
+- {"mode": "view", "scene": S, "eye": [x, y, z], "target": [x, y, z]}: the ideal depth of one view.
 """
 
 from __future__ import annotations
@@ -122,11 +123,25 @@ def probe_mesh(args):
     return res
 
 
+def probe_view(args):
+    """Ideal depth (list of rows) of one view of a scene from `eye` towards `target`."""
+    from simloc.geometry import look_at
+    from simloc.renderer import Renderer
+    from simloc.scene import build_scene
+    from simloc.scenes_lookup import resolve_scene
+
+    w, h = args.get("size", [160, 120])
+    built = build_scene(resolve_scene(args["scene"]), texel_scale=0.3)
+    r = Renderer(built.geometry, w, h)
+    _, d, _ = r.render(look_at(args["eye"], args["target"]), _K(w, h))
+    r.close()
+    return {"depth": d.round(4).tolist()}
+
+
 def main(argv=None):
     args = json.loads((argv or sys.argv)[1])
-    mode = args["mode"]
-    res = probe_scenes(args) if mode == "scenes" else probe_mesh(args)
-    print(json.dumps(res))
+    fn = {"scenes": probe_scenes, "mesh": probe_mesh, "view": probe_view}[args["mode"]]
+    print(json.dumps(fn(args)))
 
 
 if __name__ == "__main__":

@@ -104,3 +104,18 @@ def test_render_sim7_writes_the_real_folder_structure(tmp_path):
         n_frames = sum(len(list(s.glob("*.pose.txt"))) for s in d.glob("seq-*"))
         assert n_frames == round(172 * frames / REAL_TOTAL)
         assert json.loads((d / "manifest.json").read_text())["scene"] == scene
+
+
+def test_stairs_hide_depth_behind_their_steps():
+    """Looking up the staircase from its foot, every riser hides the tread behind it: down the
+    image's centre column the depth jumps forward and back again at each step edge."""
+    r = _probe({"mode": "view", "scene": "sim-stairs", "eye": [1.3, 0.9, 1.45], "target": [1.3, 3.5, 1.2],
+                "size": [160, 120]})
+    col = np.asarray(r["depth"])[:, 80]
+    assert np.all(col > 0)
+    step = np.diff(col)
+    jumps = np.abs(step) > 0.12  # occlusion edges, not the smooth slope of a surface
+    # the steps above eye height (4 of 12 at 1.45 m) show only their risers: from one riser to the
+    # next the depth jumps by the hidden tread's depth, 3.0 m / 12 = 0.25 m
+    hidden_treads = (np.abs(step) > 0.2) & (np.abs(step) < 0.3)
+    assert jumps.sum() >= 4 and hidden_treads.sum() >= 3, step[jumps].round(2).tolist()
