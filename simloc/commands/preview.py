@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
+from simloc.sim7 import SIM7, SIM7_NAME
 
 NAME = "preview"
 ORDER = 15
@@ -17,8 +18,10 @@ DESCRIPTION = (
 
 
 def add_arguments(p):
-    p.add_argument("--scene", default="room", help="shipped scene name, .toml scene file or mesh file")
-    p.add_argument("--out", default=None, help="PNG to write (default: previews/<scene>.png)")
+    p.add_argument("--scene", default="room",
+                   help="shipped scene name, sim7 (one PNG per sim-* scene into the --out folder), "
+                        ".toml scene file or mesh file")
+    p.add_argument("--out", default=None, help="PNG to write (default: previews/<scene>.png; with sim7 a folder)")
     p.add_argument("--views", type=int, default=4, help="number of rendered views")
     p.add_argument("--width", type=int, default=320, help="view width, px")
     p.add_argument("--height", type=int, default=240, help="view height, px")
@@ -31,6 +34,12 @@ def run(args) -> int:
     from simloc.preview import make_preview
 
     opts = mesh_options_from_args(args)
+    if args.scene == SIM7_NAME:
+        folder = Path(args.out or "previews")
+        for _, scene, _ in SIM7:
+            _report(make_preview(scene, folder / f"{scene}.png", views=args.views, width=args.width,
+                                 height=args.height, seed=args.seed, gl=args.gl), folder / f"{scene}.png")
+        return 0
     out = args.out
     if out is None:
         from simloc.scenes_lookup import resolve_scene
@@ -38,8 +47,12 @@ def run(args) -> int:
         out = str(Path("previews") / f"{resolve_scene(args.scene, **opts).name}.png")
     st = make_preview(args.scene, out, views=args.views, width=args.width, height=args.height, seed=args.seed,
                       gl=args.gl, mesh_options=opts)
+    _report(st, out)
+    return 0
+
+
+def _report(st, out) -> None:
     valid = ", ".join(f"{100 * v:.0f}%" for v in st.valid)
     n = len(st.views)
     print(f"wrote {out}: {n} view{'' if n == 1 else 's'} of {st.scene} (depth in range: {valid}); "
           f"{st.sequences} sequences, min clearance {st.min_clearance:.2f} m")
-    return 0
