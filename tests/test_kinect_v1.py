@@ -244,6 +244,8 @@ def test_sensor_registry_params_round_trip():
     d = box_on_wall(1.5, 3.0)
     np.testing.assert_array_equal(s.depth(d, ctx, np.random.default_rng(1)),
                                   again.depth(d, ctx, np.random.default_rng(1)))
+    # as `simloc render --sensor-param off=shadows,vignetting` passes it
+    assert set(get_sensor("kinect_v1", off="shadows,vignetting").params()["off"]) == {"shadows", "vignetting"}
     with pytest.raises(ValueError, match="unknown effect"):
         get_sensor("kinect_v1", off=["shadowz"])
     with pytest.raises(ValueError, match="unknown parameter"):
