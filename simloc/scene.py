@@ -253,7 +253,8 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
     for (tri, st, nrm, mat, key), (x, y, wh, lo, density) in zip(charts, layout):
         w, h = int(wh[0]), int(wh[1])
         ss, tt = np.meshgrid(lo[0] + (np.arange(w) + 0.5) / density, lo[1] + (np.arange(h) + 0.5) / density)
-        seed = [spec.seed, mat_names.index(mat.name), key[0], key[1]]
+        base_seed = spec.seed if getattr(mat, "seed", None) is None else mat.seed  # a material may bring its own
+        seed = [base_seed, mat_names.index(mat.name), key[0], key[1]]
         rng = np.random.default_rng(np.random.SeedSequence(seed))
         tex = textures.generate(mat.texture, ss, tt, mat.color, mat.params, rng)
         # texture rows grow with t; flip so that t grows upward in the image like v

@@ -28,6 +28,7 @@ class MaterialSpec:
     density: float | None = None  # texels per metre; None = the scene default
     ir_absorbing: bool = False  # Kinect depth models drop these pixels
     specular: bool = False
+    seed: int | None = None  # seed of this material's textures; None = the scene's seed
 
 
 @dataclass
@@ -203,7 +204,7 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
     mats = top.sub("materials")
     for name in mats.t:
         m = mats.sub(name)
-        m.check_known({"texture", "color", "params", "density", "ir_absorbing", "specular"})
+        m.check_known({"texture", "color", "params", "density", "ir_absorbing", "specular", "seed"})
         texture = m.get("texture", "string", "plain")
         if texture not in TEXTURES:
             raise m.err("texture", f"unknown texture {texture!r}; known: {', '.join(TEXTURES.names())}")
@@ -213,7 +214,7 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
         spec.materials[name] = MaterialSpec(
             name=name, texture=texture, color=color, params=m.get("params", "table", {}),
             density=m.get("density", "number", None), ir_absorbing=m.get("ir_absorbing", "bool", False),
-            specular=m.get("specular", "bool", False),
+            specular=m.get("specular", "bool", False), seed=m.get("seed", "int", None),
         )
 
     def material_ref(keys, k, default=...):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import scenes
@@ -75,3 +76,13 @@ def test_missing_file_and_template_errors():
         build_scene(spec)
     with pytest.raises(SceneFileError, match=r"objects\[0\]\.path.*missing"):
         parse_scene({"name": "s", "materials": {}, "objects": [{"type": "mesh"}]}, "m.toml")
+
+
+def test_material_seed_changes_only_its_own_texels():
+    spec = load_scene_file(ROOM)
+    a = build_scene(spec, texel_scale=0.2).geometry.atlas
+    spec.materials["canvas"].seed = spec.seed  # the default is the scene's seed: same bytes
+    assert np.array_equal(build_scene(spec, texel_scale=0.2).geometry.atlas, a)
+    spec.materials["canvas"].seed = 99
+    changed = (build_scene(spec, texel_scale=0.2).geometry.atlas != a).any(axis=2)
+    assert 0 < changed.mean() < 0.05  # the pictures' charts only

@@ -26,6 +26,7 @@ def test_readme_scene_file_example_builds(tmp_path):
     assert spec.name == "my_study" and spec.test_ids == [3] and spec.camera.view == "outward"
     assert [o.type for o in spec.objects] == ["table", "monitor", "shelf", "picture", "mesh"]
     assert spec.materials["screen"].ir_absorbing and spec.materials["screen"].specular
+    assert spec.materials["paper"].seed == 11 and spec.materials["oak"].seed is None
     built = build_scene(spec)
     # the scanned chair, scaled from cm to m and turned, is solid where it stands
     assert built.free.clearance_at(np.array([[1.7, 3.0, 0.45]]))[0] == 0
