@@ -131,6 +131,8 @@ def load_mesh_file(path: str | Path) -> list[trimesh.Trimesh]:
             meshes.append(g)
     if not meshes:
         raise MeshFileError(f"{path}: no triangles in the file (empty, or only points/lines); expected a triangle mesh")
+    if sum(float(m.area) for m in meshes) <= 0:
+        raise MeshFileError(f"{path}: every triangle of the file has zero area; expected a triangle mesh")
     return meshes
 
 

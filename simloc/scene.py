@@ -245,7 +245,8 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
         wh = np.maximum(np.ceil(ext * density).astype(int), 2)
         x, y = packer.place(int(wh[0]) + 2 * CHART_PAD, int(wh[1]) + 2 * CHART_PAD)
         layout.append((x, y, wh, lo, density))
-    own_layout = [_place_own_chart(packer, c, texel_scale) for c in own]
+    placed = {}  # one atlas chart per distinct image (meshes often share a texture)
+    own_layout = [_place_own_chart(packer, c, texel_scale, placed) for c in own]
     atlas_h = max(8, packer.height)
     atlas = np.zeros((atlas_h, ATLAS_WIDTH, 3), np.uint8)
     # 3. textures, UVs, lighting, flags
@@ -303,7 +304,7 @@ def _own_chart(part: Part, T: np.ndarray, mat: MaterialSpec | None, k: int):
     return (tri_world, m.face_normals @ T[:3, :3].T, mat, part.appearance, k)
 
 
-def _place_own_chart(packer: _ShelfPacker, chart, texel_scale: float):
+def _place_own_chart(packer: _ShelfPacker, chart, texel_scale: float, placed: dict):
     """Atlas place of a mesh's own texture (downscaled to fit), or of a white 2x2 patch for colours."""
     from simloc.meshes import MAX_IMAGE_SIDE
 
@@ -319,7 +320,12 @@ def _place_own_chart(packer: _ShelfPacker, chart, texel_scale: float):
 
             img = cv2.resize(img, (max(2, int(img.shape[1] * f)), max(2, int(img.shape[0] * f))),
                              interpolation=cv2.INTER_AREA)
-    x, y = packer.place(img.shape[1] + 2 * CHART_PAD, img.shape[0] + 2 * CHART_PAD)
+    import hashlib
+
+    key = (img.shape, hashlib.sha1(np.ascontiguousarray(img).tobytes()).hexdigest())
+    if key not in placed:
+        placed[key] = packer.place(img.shape[1] + 2 * CHART_PAD, img.shape[0] + 2 * CHART_PAD)
+    x, y = placed[key]
     return x, y, img
 
 

@@ -189,3 +189,19 @@ volume_max = [3.5, 3.5, 1.8]
     box = v[(v[:, 2] > 0.01) & (v[:, 2] < 1.0) & (np.linalg.norm(v[:, :2] - 2.0, axis=1) < 0.5)]
     np.testing.assert_allclose(np.ptp(box[:, :2], axis=0), [0.4, 0.5], atol=1e-5)  # x and y swapped
     np.testing.assert_allclose(box[:, 2].max(), 0.3, atol=1e-5)
+
+
+def test_shared_textures_take_one_atlas_chart_and_degenerate_files_fail(tmp_path):
+    img = Image.fromarray((np.random.default_rng(0).random((64, 64, 3)) * 255).astype(np.uint8))
+    sc = trimesh.Scene()
+    for k in range(5):
+        b = trimesh.creation.box(extents=[0.3, 0.3, 0.3])
+        b.apply_translation([k * 0.5, 0, 0.15])
+        b.visual = trimesh.visual.TextureVisuals(uv=np.random.default_rng(k).random((len(b.vertices), 2)), image=img)
+        sc.add_geometry(b)
+    sc.export(tmp_path / "multi.glb")
+    atlas = build_scene(resolve_scene(str(tmp_path / "multi.glb")), grid_pitch=0.1).geometry.atlas
+    assert atlas.shape[0] == 64 + 2 * 3  # five meshes, one 64 px image (plus its 3 px border)
+    (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
+    with pytest.raises(MeshFileError, match=r"flat\.obj: every triangle of the file has zero area"):
+        load_mesh_file(tmp_path / "flat.obj")
