@@ -141,7 +141,10 @@ def probe_view(args):
 def main(argv=None):
     args = json.loads((argv or sys.argv)[1])
     fn = {"scenes": probe_scenes, "mesh": probe_mesh, "view": probe_view}[args["mode"]]
-    print(json.dumps(fn(args)))
+    res = fn(args)
+    if "torch" in sys.modules:  # this process renders: it must never hold torch (DESIGN §6)
+        raise RuntimeError("torch was imported in a rendering process")
+    print(json.dumps(res))
 
 
 if __name__ == "__main__":
