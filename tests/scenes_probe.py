@@ -47,6 +47,22 @@ def _path_stats(built, trajs):
             "clearance_spec": float(spec.camera.clearance)}
 
 
+def _coverage(trajs, test_ids, dist_m=0.5, angle_deg=30.0):
+    """Fraction of test poses that have a training pose within dist_m whose optical axis is
+    within angle_deg (test sequences revisit the training space and views, DESIGN §6), and the
+    median distance from a test position to the nearest training position (not copies)."""
+    from scipy.spatial import cKDTree
+
+    train = np.concatenate([T for k, T in enumerate(trajs, 1) if k not in test_ids])
+    test = np.concatenate([T for k, T in enumerate(trajs, 1) if k in test_ids])
+    tree = cKDTree(train[:, :3, 3])
+    hits = tree.query_ball_point(test[:, :3, 3], dist_m)
+    cos_min = np.cos(np.radians(angle_deg))
+    ok = [bool(h) and np.max(train[h, :3, 2] @ z) >= cos_min for h, z in zip(hits, test[:, :3, 2])]
+    nearest, _ = tree.query(test[:, :3, 3])
+    return float(np.mean(ok)), float(np.median(nearest))
+
+
 def probe_scenes(args):
     from simloc.preview import pick_views, plan_all
     from simloc.renderer import Renderer
@@ -67,6 +83,10 @@ def probe_scenes(args):
             hit.append(float((d > 0).mean()))
             valid.append(float(((d >= 0.8) & (d <= 4.0)).mean()))
         r.close()
+        from simloc.render import test_sequence_ids
+
+        test_ids = spec.test_ids or test_sequence_ids(spec.sequences, spec.test_sequences)
+        res["test_covered"], res["test_nearest_median"] = _coverage(trajs, test_ids)
         res.update(hit=hit, valid=valid, sequences=len(trajs), test_ids=spec.test_ids,
                    split=[spec.sequences, spec.test_sequences, spec.frames_per_sequence])
         out[name] = res

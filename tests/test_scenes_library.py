@@ -119,3 +119,11 @@ def test_stairs_hide_depth_behind_their_steps():
     # next the depth jumps by the hidden tread's depth, 3.0 m / 12 = 0.25 m
     hidden_treads = (np.abs(step) > 0.2) & (np.abs(step) < 0.3)
     assert jumps.sum() >= 4 and hidden_treads.sum() >= 3, step[jumps].round(2).tolist()
+
+
+def test_test_sequences_revisit_the_training_space_without_copying_it(probe):
+    """DESIGN §6: a test pose should have a training pose within 0.5 m looking within 30 degrees,
+    yet test paths are their own (centimetres from the nearest training position, not zero)."""
+    for name, r in probe.items():
+        assert r["test_covered"] >= 0.9, (name, r["test_covered"])
+        assert r["test_nearest_median"] >= 0.01, (name, r["test_nearest_median"])
