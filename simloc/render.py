@@ -61,6 +61,7 @@ class RenderConfig:
     rig: str = "registered"
     progress: bool = True
     trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
+    trajectory_align: bool = False  # move the given poses into the scene's camera volume, z up
     mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
 
 
@@ -231,7 +232,7 @@ def render_dataset(cfg: RenderConfig) -> dict:
         from simloc.trajectory_io import load_replay, replay_plans
 
         replay = load_replay(cfg.trajectory)
-        plans = replay_plans(replay, cfg)
+        plans = replay_plans(replay, cfg, spec)
         n_seq = len(plans)
     else:
         n_seq = cfg.sequences or spec.sequences
@@ -245,6 +246,8 @@ def render_dataset(cfg: RenderConfig) -> dict:
     if replay is not None:
         identity["trajectory_digest"] = hashlib.sha256(
             b"".join(replay.sequences[p.seq].T_world_cam.tobytes() for p in plans)).hexdigest()[:16]
+        if replay.alignment is not None:
+            identity["trajectory_alignment"] = np.round(replay.alignment, 12).tolist()
     if cfg.mesh_options:
         identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
     prepare_output(out, cfg, identity)

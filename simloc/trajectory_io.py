@@ -43,6 +43,7 @@ class Replay:
 
     sequences: dict = field(default_factory=dict)
     test: list = field(default_factory=list)
+    alignment: np.ndarray | None = None  # (4, 4) T_scene_given applied to every pose, when aligned
 
 
 def read_sevenscenes_sequence(folder: str | Path) -> Trajectory:
@@ -149,8 +150,48 @@ def load_replay(paths: list[str]) -> Replay:
     return rep
 
 
-def replay_plans(replay: Replay, cfg) -> list:
-    """The render plan of a replay: one sequence per trajectory, all of its poses."""
+def align_to_volume(T_world_cam: np.ndarray, volume_min, volume_max) -> np.ndarray:
+    """A rigid transform (4, 4) that stands given poses upright in a scene and centres them in its
+    camera volume.
+
+    Handheld cameras are held with little roll, so the image's x axis (right) stays horizontal
+    whatever the pitch: the given frame's up is the direction most orthogonal to all x axes (the
+    smallest eigenvector of their scatter), on the side of the cameras' mean -y. When the x axes
+    are nearly parallel (a path that never turns), the mean -y is used. Up is turned onto +z with
+    the smallest rotation (no yaw is added), then the positions are moved so that the middle of
+    their xy extent lies at the volume's xy centre and their median height at the volume's mid height.
+    """
+    T = np.asarray(T_world_cam, np.float64).reshape(-1, 4, 4)
+    minus_y = -T[:, :3, 1].mean(axis=0)
+    X = T[:, :3, 0]
+    w, V = np.linalg.eigh(X.T @ X / len(X))
+    up = V[:, 0] if w[1] > 0.05 else minus_y
+    if np.dot(up, minus_y) < 0:
+        up = -up
+    n = np.linalg.norm(up)
+    if n < 1e-6:
+        raise TrajectoryError("--trajectory-align: the cameras' down axes cancel out; cannot tell up")
+    up /= n
+    z = np.array([0.0, 0.0, 1.0])
+    v, c = np.cross(up, z), float(np.dot(up, z))
+    if np.linalg.norm(v) < 1e-9:
+        R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    else:
+        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+        R = np.eye(3) + vx + vx @ vx / (1.0 + c)  # Rodrigues: up -> z
+    P = T[:, :3, 3] @ R.T
+    lo, hi = np.asarray(volume_min, float), np.asarray(volume_max, float)
+    target = (lo + hi) / 2
+    now = np.array([*(P[:, :2].min(0) + P[:, :2].max(0)) / 2, np.median(P[:, 2])])
+    A = np.eye(4)
+    A[:3, :3] = R
+    A[:3, 3] = target - now
+    return A
+
+
+def replay_plans(replay: Replay, cfg, spec=None) -> list:
+    """The render plan of a replay: one sequence per trajectory, all of its poses (aligned to the
+    scene's camera volume first when cfg.trajectory_align)."""
     from simloc.render import SequencePlan
 
     if cfg.frames is not None:
@@ -158,5 +199,13 @@ def replay_plans(replay: Replay, cfg) -> list:
     if cfg.sequences is not None or cfg.test_sequences is not None:
         raise SimlocError("--sequences/--test-sequences cannot be combined with --trajectory: "
                           "each trajectory is one sequence")
+    if getattr(cfg, "trajectory_align", False):
+        if spec is None or spec.camera is None:
+            raise SimlocError("--trajectory-align needs a scene with a [camera] volume")
+        allT = np.concatenate([t.T_world_cam for t in replay.sequences.values()])
+        A = align_to_volume(allT, spec.camera.volume_min, spec.camera.volume_max)
+        for t in replay.sequences.values():
+            t.T_world_cam = A @ t.T_world_cam
+        replay.alignment = A
     return [SequencePlan(k, len(replay.sequences[k].T_world_cam), "test" if k in replay.test else "train")
             for k in sorted(replay.sequences)]

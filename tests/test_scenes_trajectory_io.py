@@ -120,3 +120,70 @@ def test_replay_renders_exactly_the_given_poses(tmp_path):
     p = run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", seq, "--frames", 10, "--out",
                 tmp_path / "o2", check=False)
     assert p.returncode == 2 and "--frames cannot be combined with --trajectory" in p.stderr
+
+
+def test_real_pose_files_of_other_datasets_are_read():
+    """Pose files from real datasets in 7-Scenes naming: comma-separated (vReLoc) and
+    space-separated with CRLF and no final newline (BundleFusion)."""
+    from tests.conftest import REALDATA
+
+    bf = REALDATA / "bundlefusion-structure"
+    vr = REALDATA / "vreloc-realsense"
+    if not bf.is_dir() or not vr.is_dir():
+        pytest.skip("realdata not available")
+    t = read_sevenscenes_sequence(bf)
+    assert t.T_world_cam.shape == (2, 4, 4)
+    np.testing.assert_allclose(t.T_world_cam[0], np.eye(4), atol=1e-6)  # frame 0 is the identity
+    np.testing.assert_allclose(t.T_world_cam[1, 0, :2], [0.999998, 0.00174498])
+    v = read_sevenscenes_sequence(vr)
+    np.testing.assert_allclose(v.T_world_cam[0, 0, 3], -0.250351062061)
+
+
+def test_trajectory_align_stands_a_foreign_path_upright_in_the_volume():
+    from simloc.scene import build_scene
+    from simloc.scenes_lookup import resolve_scene
+    from simloc.trajectory import plan_sequence
+    from simloc.trajectory_io import align_to_volume
+
+    built = build_scene(resolve_scene("sim-chess"), texel_scale=0.2)
+    T = plan_sequence(built, 0, 6, 300, seed=0)  # upright, in the scene's frame
+    G = np.eye(4)  # a foreign world frame: tilted by 100 degrees and far away
+    G[:3, :3] = axis_angle_to_rotation(np.array([1.0, 0.4, -0.3]) / np.linalg.norm([1.0, 0.4, -0.3]) * 1.75)
+    G[:3, 3] = [12.0, -7.0, 3.0]
+    given = G @ T
+    cam = built.spec.camera
+    A = align_to_volume(given, cam.volume_min, cam.volume_max)
+    out = A @ given
+    # rigid: relative motion between frames is untouched
+    rel = lambda X: np.linalg.inv(X[:-1]) @ X[1:]  # noqa: E731
+    np.testing.assert_allclose(rel(out), rel(given), atol=1e-9)
+    # upright: the cameras' x axes are horizontal again (up to the planner's 3-degree roll), and the
+    # foreign tilt is undone up to a yaw
+    assert np.median(np.abs(out[:, 2, 0])) < np.sin(np.radians(3))
+    M = A @ G
+    assert M[2, 2] > np.cos(np.radians(2))
+    # centred: xy mid-extent and median height at the volume's centre
+    P = out[:, :3, 3]
+    centre = (np.asarray(cam.volume_min) + np.asarray(cam.volume_max)) / 2
+    np.testing.assert_allclose((P[:, :2].min(0) + P[:, :2].max(0)) / 2, centre[:2], atol=1e-9)
+    np.testing.assert_allclose(np.median(P[:, 2]), centre[2], atol=1e-9)
+
+
+def test_render_with_trajectory_align_writes_the_moved_poses(tmp_path):
+    import json
+
+    box = trimesh.creation.box(extents=[1.0, 0.8, 0.6])
+    box.apply_translation([0, 0, 0.3])
+    box.export(tmp_path / "box.ply")
+    T = _poses(8, np.random.default_rng(3))
+    T[:, :3, 3] += [100.0, -50.0, 20.0]  # far from the scene
+    write_tum(tmp_path / "far.txt", Trajectory(T))
+    out = tmp_path / "out"
+    run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "far.txt", "--trajectory-align",
+            "--width", 48, "--height", 36, "--workers", 1, "--out", out, "--no-progress")
+    W = np.stack([read_pose(f) for f in sorted((out / "seq-01").glob("*.pose.txt"))])
+    A = np.asarray(json.loads((out / "manifest.json").read_text())["trajectory_alignment"])
+    np.testing.assert_allclose(W, A @ read_tum(tmp_path / "far.txt").T_world_cam, atol=1e-9)
+    assert np.linalg.norm(W[:, :2, 3].mean(0)) < 0.5  # centred on the orbit around the box
+    p = run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory-align", "--out", tmp_path / "o", check=False)
+    assert p.returncode == 2 and "--trajectory-align needs --trajectory" in p.stderr

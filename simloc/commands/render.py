@@ -67,18 +67,24 @@ def add_arguments(p):
                    help="render along given poses instead of planning (repeatable, one sequence each): a 7-Scenes "
                         "sequence folder of frame-XXXXXX.pose.txt files, a 7-Scenes scene folder (all its seq-XX), "
                         "or a TUM file 'timestamp tx ty tz qx qy qz qw'; --frames is then not needed")
+    p.add_argument("--trajectory-align", action="store_true",
+                   help="move the given poses (all with one rigid transform) upright into the scene's camera volume: "
+                        "the cameras' up -> z, centred in the volume; the written poses are then the moved ones")
     add_mesh_arguments(p)
 
 
 def run(args) -> int:
     if args.resume and args.force:
         raise SimlocError("--resume and --force exclude each other")
+    if args.trajectory_align and not args.trajectory:
+        raise SimlocError("--trajectory-align needs --trajectory")
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
         sensor_params=dict(_param(t) for t in args.sensor_param), seed=args.seed, sequences=args.sequences,
         test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
+        trajectory_align=args.trajectory_align,
     )
     if args.scene == SIM7_NAME:
         for s in render_sim7(cfg):
