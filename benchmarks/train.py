@@ -60,6 +60,37 @@ def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool 
     return B * steps / (time.perf_counter() - t)
 
 
+def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) -> float:
+    """Seconds per `Predictor.predict` call on a 640x480 box-room frame read from PNG files."""
+    from fusionloc.checkpoint import save_checkpoint
+    from fusionloc.predict import Predictor
+    from fusionloc.testing import render_box_frame, tour_poses
+    from simloc import sevenscenes as ss
+
+    rig = ss.CameraRig()
+    dcfg = DataConfig(image=ImageConfig.for_size(S), sampling=SamplingConfig(num_points=N))
+    with tempfile.TemporaryDirectory() as tmp:
+        ck = Path(tmp) / "m.pt"
+        save_checkpoint(ck, {"model": "fusionloc", "model_config": cfg.to_dict(),
+                             "data_config": dcfg.to_dict(),
+                             "normalization": PoseNormalization().to_dict(),
+                             "rig": rig.to_json(), "state_dict": model.state_dict()})
+        pred = Predictor.load(ck)
+        T = tour_poses(1, np.random.default_rng(0))[0]
+        color, depth = render_box_frame(T, rig.depth, rig.width, rig.height)
+        ss.write_color_png(Path(tmp) / "c.png", color)
+        ss.write_depth_png(Path(tmp) / "d.png", depth)
+
+        def one():
+            pred.predict(ss.read_color(Path(tmp) / "c.png"), ss.read_depth_png(Path(tmp) / "d.png"))
+
+        one()
+        t = time.perf_counter()
+        for _ in range(repeat):
+            one()
+        return (time.perf_counter() - t) / repeat
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", default=None)
@@ -95,7 +126,9 @@ def main() -> None:
             t = time.perf_counter()
             for _ in range(5):
                 m(one)
-        print(f"FusionLoc inference latency at batch 1: {(time.perf_counter() - t) / 5 * 1000:.1f} ms")
+        print(f"FusionLoc network forward at batch 1: {(time.perf_counter() - t) / 5 * 1000:.1f} ms")
+        print(f"fusionloc predict, one 640x480 frame end to end (decode, back-project, "
+              f"sample, forward): {predict_latency(m, cfg, S, N) * 1000:.1f} ms")
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(a.data) if a.data else write_box_dataset(

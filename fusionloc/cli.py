@@ -269,17 +269,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class _Formatter(logging.Formatter):
-    def format(self, record):
-        return f"fusionloc: {record.levelname.lower()}: {record.getMessage()}"
+class _StderrHandler(logging.Handler):
+    """Writes to whatever sys.stderr is at the time (tqdm-friendly, test-capture-friendly)."""
+
+    _fusionloc_cli = True
+
+    def emit(self, record):
+        sys.stderr.write(f"fusionloc: {record.levelname.lower()}: {record.getMessage()}\n")
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(_Formatter())
-    logging.getLogger("fusionloc").addHandler(handler)
-    logging.getLogger("fusionloc").setLevel(logging.INFO)
+    logger = logging.getLogger("fusionloc")
+    if not any(getattr(h, "_fusionloc_cli", False) for h in logger.handlers):
+        logger.addHandler(_StderrHandler())
+    logger.setLevel(logging.INFO)
     warnings.formatwarning = lambda msg, cat, *a, **k: f"fusionloc: warning: {msg}\n"
     if getattr(args, "threads", None):
         import torch

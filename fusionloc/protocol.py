@@ -23,7 +23,9 @@ def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: st
                  eval_workers: int | None = None) -> Path:
     """Train and evaluate every (scene, model); returns the path of report.md.
 
-    base: the training options shared by all runs (data, model and out are set per run).
+    base: the training options shared by all runs (data, model and out are set per run);
+    its max_val_frames limits validation during training only, evaluation uses every test
+    frame.
     Layout: OUT/<scene>/<model>/{last.pt, best.pt, metrics.csv, eval_test/...}, OUT/report.md.
     """
     out = Path(out)
@@ -53,5 +55,5 @@ def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: st
             evaluate(EvalConfig(data=str(scene), checkpoint=str(run / "best.pt"), split="test",
                                 out=str(ev), device=base.device,
                                 workers=base.workers if eval_workers is None else eval_workers,
-                                progress=base.progress, max_frames=base.max_val_frames))
+                                progress=base.progress))
     return write_report(evals, out)

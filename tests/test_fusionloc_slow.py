@@ -36,7 +36,7 @@ def rendered(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("model,epochs", [("pointnet_pose", 20), ("fusionloc", 16)])
+@pytest.mark.parametrize("model,epochs", [("pointnet_pose", 30), ("fusionloc", 16)])
 def test_models_learn_on_rendered_data(rendered, tmp_path, model, epochs):
     run = tmp_path / model
     with warnings.catch_warnings():
