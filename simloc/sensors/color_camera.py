@@ -5,7 +5,8 @@ Effects, in the order applied, each switchable by name (the sensor's `off` list)
 - ``motion_blur``: linear blur along the image motion of the frame centre during the exposure
   (`exposure_s`), from the trajectory's own velocity (ctx.T_world_cam_prev -> ctx.T_world_cam,
   ctx.fps) and an assumed scene depth `blur_depth_m` for the translational part. One kernel per
-  frame (rotation about the optical axis is not modelled).
+  frame (rotation about the optical axis is not modelled; projected with ctx.K_depth, which in the
+  7scenes rig is 585/525 of the colour camera's focal length).
 - ``exposure``: slow auto-exposure drift, gain exp(exposure_drift * g(t)), g a smooth
   unit-variance sum of sinusoids (periods 4-20 s) whose phases come from (seed, sequence): a
   function of the frame index, not of state, so frames can be made in any order.
