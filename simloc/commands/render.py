@@ -89,7 +89,8 @@ def run(args) -> int:
     if args.scene == SIM7_NAME:
         for s in render_sim7(cfg):
             print(f"wrote {s['out']}: {s['rendered']} frames rendered"
-                  + (f", {s['skipped']} already there" if s["skipped"] else ""))
+                  + (f", {s['skipped']} already there" if s["skipped"] else "")
+                  + (f" in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s)" if s["rendered"] else ""))
         return 0
     cfg.mesh_options = mesh_options_from_args(args)
     s = render_dataset(cfg)
