@@ -266,6 +266,10 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--device", default=d.device)
     dm.add_argument("--no-progress", action="store_true")
     dm.set_defaults(_run=cmd_demo)
+
+    from fusionloc.study import add_study_parser
+
+    add_study_parser(sub, fmt, add_train_options)
     return p
 
 

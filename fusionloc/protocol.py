@@ -6,17 +6,12 @@ Resumable per (scene, model): finished pairs are skipped, interrupted ones resum
 
 from __future__ import annotations
 
-import copy
-import logging
 from pathlib import Path
 
-from fusionloc.checkpoint import CheckpointError, load_checkpoint
 from fusionloc.data import find_scenes
-from fusionloc.evaluate import EvalConfig, evaluate
 from fusionloc.report import write_report
-from fusionloc.train import TrainConfig, train
-
-log = logging.getLogger("fusionloc.protocol")
+from fusionloc.runs import train_and_evaluate
+from fusionloc.train import TrainConfig
 
 
 def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: str | Path,
@@ -34,26 +29,6 @@ def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: st
     for scene in scenes:
         for model in models:
             run = out / scene.name / model
-            ev = run / "eval_test"
-            evals.append(ev)
-            if (ev / "metrics.json").is_file():
-                log.info("%s / %s: done, skipped", scene.name, model)
-                continue
-            cfg = copy.deepcopy(base)
-            cfg.data, cfg.model, cfg.out = str(scene), model, str(run)
-            cfg.resume = False
-            if (run / "last.pt").is_file():
-                try:
-                    last = load_checkpoint(run / "last.pt", expect_model=model)
-                except CheckpointError as e:
-                    raise ValueError(f"{e}; delete {run} to start this run again") from None
-                if int(last["epoch"]) + 1 < cfg.epochs:
-                    cfg.resume = True
-                    train(cfg)
-            else:
-                train(cfg)
-            evaluate(EvalConfig(data=str(scene), checkpoint=str(run / "best.pt"), split="test",
-                                out=str(ev), device=base.device,
-                                workers=base.workers if eval_workers is None else eval_workers,
-                                progress=base.progress))
+            train_and_evaluate(scene, model, base, run, eval_workers)
+            evals.append(run / "eval_test")
     return write_report(evals, out)

@@ -6,19 +6,26 @@ from __future__ import annotations
 
 import copy
 import json
+import logging
 from pathlib import Path
 
 from fusionloc.checkpoint import CheckpointError, load_checkpoint
 from fusionloc.evaluate import EvalConfig, evaluate
 from fusionloc.train import TrainConfig, train
 
+log = logging.getLogger("fusionloc.runs")
+
 
 def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str | Path,
                        eval_workers: int | None = None) -> dict:
-    """Train `model` on `data` into `run` (resuming), evaluate on the test split; returns metrics."""
+    """Train `model` on `data` into `run` (resuming), evaluate best.pt on every test frame; returns metrics.
+
+    base.max_val_frames limits validation during training only.
+    """
     run = Path(run)
     ev = run / "eval_test"
     if (ev / "metrics.json").is_file():
+        log.info("%s / %s: done, skipped", Path(data).name, model)
         return json.loads((ev / "metrics.json").read_text())
     cfg = copy.deepcopy(base)
     cfg.data, cfg.model, cfg.out = str(data), model, str(run)
@@ -35,4 +42,4 @@ def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str
         train(cfg)
     return evaluate(EvalConfig(data=str(data), checkpoint=str(run / "best.pt"), split="test", out=str(ev),
                                device=base.device, workers=base.workers if eval_workers is None else eval_workers,
-                               progress=base.progress, max_frames=base.max_val_frames))
+                               progress=base.progress))

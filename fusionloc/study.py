@@ -28,13 +28,14 @@ import numpy as np
 
 from fusionloc.runs import train_and_evaluate
 from fusionloc.train import TrainConfig
-from simloc.sevenscenes import atomic_write_json, atomic_write_text, read_depth_png, read_pose, read_split
+from simloc.sevenscenes import atomic_write_json, atomic_write_text, read_depth_png, read_split
 
 log = logging.getLogger("fusionloc.study")
 
-RESULT_COLUMNS = ["model", "depth", "seed", "median_translation_m", "median_rotation_deg", "mean_translation_m",
-                  "mean_rotation_deg", "acc_5cm_5deg", "acc_10cm_10deg", "acc_25cm_25deg", "valid_depth",
-                  "mean_position_baseline_m", "frames_test", "run"]
+METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
+               "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg"]
+RESULT_COLUMNS = ["model", "depth", "seed", *METRIC_KEYS, "valid_depth", "mean_position_baseline_m", "frames_test",
+                  "run"]
 
 
 class StudyError(ValueError):
@@ -131,18 +132,6 @@ def valid_depth_fraction(root: Path, split: str = "test", samples: int = 30) -> 
     return float(np.mean([(read_depth_png(frames[i]) > 0).mean() for i in pick]))
 
 
-def mean_position_baseline(root: Path) -> float:
-    """Median test translation error of always predicting the mean training position."""
-    def positions(name):
-        P = []
-        for s in read_split(root / name):
-            P += [read_pose(p)[:3, 3] for p in sorted((root / f"seq-{s:02d}").glob("frame-*.pose.txt"))]
-        return np.array(P)
-
-    mean = positions("TrainSplit.txt").mean(axis=0)
-    return float(np.median(np.linalg.norm(positions("TestSplit.txt") - mean, axis=1)))
-
-
 def run_study(data: str | Path, models: list[str], conditions: list[str], base: TrainConfig, seeds: int = 1,
               out: str | Path = "runs/study", workers_degrade: int = 2) -> Path:
     """Run (or continue) a study; returns the path of results.csv."""
@@ -158,7 +147,6 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "study.json", {"data": str(src.resolve()), "models": models, "depth": conditions,
                                            "seeds": seeds, "train": base.to_dict()})
-    baseline = mean_position_baseline(src)
     rows = []
     for cond in conds:
         ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade)
@@ -169,10 +157,10 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
                 cfg = copy.deepcopy(base)
                 cfg.seed = base.seed + seed
                 metrics = train_and_evaluate(ds, model, cfg, run)
-                rows.append({"model": model, "depth": cond.label, "seed": cfg.seed, **{
-                    k: metrics[k] for k in RESULT_COLUMNS[3:10]}, "valid_depth": valid,
-                    "mean_position_baseline_m": baseline, "frames_test": metrics.get("frames"),
-                    "run": str(run.relative_to(out))})
+                rows.append({"model": model, "depth": cond.label, "seed": cfg.seed,
+                             **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
+                             "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
+                             "frames_test": metrics.get("frames"), "run": str(run.relative_to(out))})
                 write_results(rows, out, conditions, models)
     return out / "results.csv"
 
