@@ -238,20 +238,43 @@ def _inside_camera(meshes, lo, hi, opts: MeshOptions) -> CameraSpec:
     path = []
     for ang in a:
         best, best_c = None, -1.0
-        for f in (1.0, 0.8, 0.6, 0.4):  # slide towards the centre until the point is clear
+        # slide towards the centre until the point is clear of the mesh by the depth camera's minimum
+        # range (0.8 m) and a margin, or take the clearest place on the way
+        want = max(opts.clearance + 0.2, 0.9)
+        for f in (1.0, 0.85, 0.7, 0.55, 0.4, 0.25):
             p = np.array([c[0] + f * r[0] * np.cos(ang), c[1] + f * r[1] * np.sin(ang)])
             ij = np.clip(((p - lo[:2]) / pitch).astype(int), 0, np.array(band.shape) - 1)
             cl = clear2d[ij[0], ij[1]]
             if cl > best_c:
                 best, best_c = p, cl
-            if cl >= opts.clearance + 0.2:
+            if cl >= want:
                 best = p
                 break
         path.append((float(best[0]), float(best[1]), float(c[2] + 0.1 * r[2] * np.sin(2 * ang))))
-    look = [tuple(map(float, p)) for p in opts.look_at] if opts.look_at else []
+    look = [tuple(map(float, p)) for p in opts.look_at] if opts.look_at else _surround_targets(meshes, c)
     return CameraSpec(volume_min=tuple(map(float, vmin)), volume_max=tuple(map(float, vmax)), path=path,
                       look_at=look, clearance=opts.clearance, speed=(0.15, 0.4),
                       focus_distance=float(np.clip(0.5 * ext[:2].min(), 1.0, 2.5)))
+
+
+def _surround_targets(meshes, center, n: int = 16) -> list:
+    """Look-at targets for a camera inside a mesh: where horizontal and slightly downward rays from
+    the tour's centre first hit the mesh (walls, furniture), so views look at content at a distance
+    rather than at whatever is nearest."""
+    scene = trimesh.util.concatenate(meshes)
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    dirs = []
+    for el in (0.0, np.radians(-20.0)):
+        dirs.append(np.stack([np.cos(a) * np.cos(el), np.sin(a) * np.cos(el), np.full(n, np.sin(el))], 1))
+    dirs = np.concatenate(dirs)
+    origins = np.repeat(np.asarray(center, float)[None], len(dirs), axis=0)
+    loc, idx, _ = scene.ray.intersects_location(origins, dirs, multiple_hits=False)
+    if len(loc) == 0:
+        return []
+    # pull each hit 5 cm back towards the centre so the target is in front of the surface
+    back = origins[idx] - loc
+    back /= np.linalg.norm(back, axis=1, keepdims=True) + 1e-9
+    return [tuple(map(float, p)) for p in loc + 0.05 * back]
 
 
 def _outside_camera(lo, hi, opts: MeshOptions) -> CameraSpec:

@@ -111,11 +111,12 @@ def probe_mesh(args):
     K = _K(w, h)
     r = Renderer(built.geometry, w, h)
     rng = np.random.default_rng(0)
-    depth_err, colors, hit = [], [], []
+    depth_err, colors, hit, valid = [], [], [], []
     for s, i in pick_views(trajs, args.get("views", 3)):
         T = trajs[s][i]
         rgb, d, _ = r.render(T, K)
         hit.append(float((d > 0).mean()))
+        valid.append(float(((d >= 0.8) & (d <= 4.0)).mean()))
         px = rgb[d > 0].reshape(-1, 3).astype(float)
         if len(px) == 0:
             px = np.zeros((1, 3))
@@ -138,7 +139,7 @@ def probe_mesh(args):
                           "n_gl_only": int(((z_ray == 0) & (z_gl > 0)).sum()),
                           "median_abs": float(np.median(np.abs(z_ray[both] - z_gl[both]))) if both.any() else None})
     r.close()
-    res.update(hit=hit, colors=colors, depth=depth_err)
+    res.update(hit=hit, valid=valid, colors=colors, depth=depth_err)
     res["loaded_faces"] = int(sum(len(m.faces) for m in trimesh.load(args["path"], force="scene").dump()))
     return res
 

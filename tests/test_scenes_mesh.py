@@ -121,6 +121,10 @@ def test_room_sized_mesh_walks_inside(meshes):
         assert dist.min() >= 0.5 * cam.clearance
     # an inward-facing closed shell is not solid: its interior stays free
     assert built.free.clearance_at(np.array([[1.0, 0.8, 1.5]]))[0] > 0.3
+    # rendered views from inside: the shell closes every view, and the tour keeps the content mostly
+    # beyond the depth camera's 0.8 m minimum range
+    r = _probe({"mode": "mesh", "path": str(meshes / "room.ply"), "views": 6, "size": [96, 72]})
+    assert min(r["hit"]) > 0.99 and np.median(r["valid"]) >= 0.8, r["valid"]
 
 
 def test_volume_narrowing_and_look_at(meshes):
