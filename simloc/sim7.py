@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 from simloc.errors import SimlocError
@@ -29,7 +30,7 @@ def sim7_frames(total: int | None) -> dict[str, int | None]:
         return {scene: None for _, scene, _ in SIM7}
     if total <= 0:
         raise SimlocError(f"--frames must be positive, got {total}")
-    return {scene: max(1, round(total * n / REAL_TOTAL)) for _, scene, n in SIM7}
+    return {scene: max(1, int(total * n / REAL_TOTAL + 0.5)) for _, scene, n in SIM7}
 
 
 def render_sim7(cfg) -> list[dict]:
@@ -45,6 +46,15 @@ def render_sim7(cfg) -> list[dict]:
         raise SimlocError("mesh options cannot be combined with --scene sim7")
     root = Path(cfg.out or Path("data") / SIM7_NAME)
     frames = sim7_frames(cfg.frames)
+    if cfg.frames is not None:
+        from simloc.scenes_lookup import resolve_scene
+
+        n_seq = {scene: resolve_scene(scene).sequences for _, scene, _ in SIM7}
+        short = [scene for scene, f in frames.items() if f < n_seq[scene]]
+        if short:
+            need = max(math.ceil((n_seq[s] - 0.5) * REAL_TOTAL / n) for _, s, n in SIM7)
+            raise SimlocError(f"--frames {cfg.frames} leaves {', '.join(short)} fewer frames than sequences; "
+                              f"with --scene sim7 give --frames {need} or more")
     out = []
     for folder, scene, _ in SIM7:
         sub = dataclasses.replace(cfg, scene=scene, out=str(root / folder), frames=frames[scene])

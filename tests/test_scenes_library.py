@@ -87,6 +87,8 @@ def test_sim7_frames_keep_the_real_proportions():
     f = sim7_frames(4300)
     assert f["sim-office"] == 1000 and f["sim-heads"] == 200 and f["sim-stairs"] == 300
     assert sim7_frames(None)["sim-chess"] is None
+    p = run_cli("render", "--scene", "sim7", "--frames", 40, "--out", "/nonexistent/sim7", check=False)
+    assert p.returncode == 2 and "with --scene sim7 give --frames 79 or more" in p.stderr, p.stderr
 
 
 def test_render_sim7_writes_the_real_folder_structure(tmp_path):
