@@ -71,9 +71,10 @@ def _image_of(material) -> np.ndarray | None:
 
 def _color_factor(material) -> np.ndarray | None:
     """A material's constant colour (sRGB in [0, 1]) when it has one, else None."""
-    c = getattr(material, "baseColorFactor", None)
-    if c is None:
-        c = getattr(material, "main_color", None) if not hasattr(material, "baseColorFactor") else None
+    if hasattr(material, "baseColorFactor"):  # glTF PBR material
+        c = material.baseColorFactor
+    else:  # OBJ/MTL SimpleMaterial: the diffuse colour
+        c = getattr(material, "main_color", None)
     if c is None:
         return None
     c = np.asarray(c, np.float64).reshape(-1)[:3]
@@ -340,6 +341,8 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
     path = Path(path)
     if opts.scale <= 0:
         raise SimlocError(f"--scale must be positive, got {opts.scale}")
+    if opts.clearance <= 0:
+        raise SimlocError(f"--clearance must be positive, got {opts.clearance}")
     if camera not in CAMERA_MODES:
         raise SimlocError(f"unknown camera mode {camera!r}; choose one of {', '.join(CAMERA_MODES)}")
     obj = ObjectSpec(type="mesh", name=path.stem, path=str(path), scale=opts.scale,
@@ -354,18 +357,21 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
         meshes.append(m)
     lo = np.min([m.bounds[0] for m in meshes], axis=0)
     hi = np.max([m.bounds[1] for m in meshes], axis=0)
-    if not np.all(hi - lo > 0) and np.ptp(np.concatenate([lo, hi])) == 0:
-        raise MeshFileError(f"{path}: the mesh has no extent (all vertices coincide)")
-    hi = np.maximum(hi, lo + 1e-3)
+    hi = np.maximum(hi, lo + 1e-3)  # a flat mesh (a floor plan) still gets a volume
     inside = camera == "inside" or (camera == "auto" and is_room_like(lo, hi))
     cam = _inside_camera(meshes, lo, hi, opts) if inside else _outside_camera(lo, hi, opts)
     if opts.volume_min is not None and opts.volume_max is not None:
         cam.path = None  # an ellipse inside the user's volume
     elif cam.path is not None:
         v0, v1 = np.asarray(cam.volume_min), np.asarray(cam.volume_max)
-        cam.path = [tuple(map(float, np.clip(p, v0, v1))) for p in cam.path]
-        if len({p for p in cam.path}) < 3:
-            cam.path = None
+        pts = []
+        for p in cam.path:  # clipped into the volume, without repeated consecutive waypoints
+            q = tuple(map(float, np.clip(p, v0, v1)))
+            if not pts or np.linalg.norm(np.subtract(q, pts[-1])) > 1e-3:
+                pts.append(q)
+        if len(pts) > 1 and np.linalg.norm(np.subtract(pts[0], pts[-1])) <= 1e-3:
+            pts.pop()
+        cam.path = pts if len(pts) >= 3 else None
     ext = hi - lo
     top = ((lo + hi) / 2)
     top[2] = hi[2] + max(0.5, 0.5 * ext[2])
