@@ -269,6 +269,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             "train_config": cfg.to_dict(), "seed": cfg.seed,
         }
 
+    last_val = best or {}
     for epoch in range(start_epoch, cfg.epochs):
         ddp_model.train()
         train_ds.set_epoch(epoch)
@@ -291,7 +292,11 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             n = x["target"].shape[0]
             seen += n
             loss_sum += loss.item() * n
-            bar.set_postfix(loss=f"{loss.item():.3f}")
+            post = {"loss": f"{loss.item():.3f}"}
+            if best is not None:
+                post["val_med"] = (f"{last_val['median_translation_m']:.3f}m/"
+                                   f"{last_val['median_rotation_deg']:.1f}deg")
+            bar.set_postfix(post)
         sched.step()
         train_time = time.time() - t0
         row = {"epoch": epoch + 1, "train_loss": loss_sum / max(seen, 1),
@@ -302,6 +307,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         if main and ((epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs):
             res = predict_dataset(model, val_ds, device, cfg.batch_size, cfg.workers)
             metrics = summarize_errors(res["t_err_m"], res["r_err_deg"])
+            last_val = metrics
             row.update({f"val_{k}": v for k, v in metrics.items() if k != "frames"})
             key = (metrics["median_translation_m"], metrics["median_rotation_deg"])
             if best is None or key < (best["median_translation_m"], best["median_rotation_deg"]):
