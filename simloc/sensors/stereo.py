@@ -21,28 +21,35 @@ from simloc.sensors.base import SENSORS, FrameContext, SensorModel
 @dataclass
 class StereoParams:
     baseline: float = 0.075  # metres
-    num_disparities: int = 96  # search range in px, multiple of 16 (min depth = f * b / 96)
+    num_disparities: int | None = None  # search range in px, multiple of 16; None: enough for min_depth
     block_size: int = 5  # matching window, odd
     uniqueness: int = 10  # percent margin of the best match over the second best
     speckle_window: int = 100  # px: connected regions smaller than this are removed
     speckle_range: int = 2  # disparity units (1/16 px) allowed inside a region
     lr_max_diff: int = 1  # left-right consistency check, px (-1 = off)
     image_noise: float = 2.0  # Gaussian noise (8-bit DN) added to both images before matching
-    min_depth: float = 0.3
+    min_depth: float = 0.5
     max_depth: float = 6.0
+
+    def disparities(self, fx: float) -> int:
+        """The search range: given, or the smallest multiple of 16 that reaches min_depth."""
+        if self.num_disparities is not None:
+            return int(self.num_disparities)
+        return max(16, int(np.ceil(fx * self.baseline / self.min_depth / 16.0)) * 16)
 
 
 def sgbm_depth(left: np.ndarray, right: np.ndarray, fx: float, p: StereoParams) -> np.ndarray:
     """Depth (H, W) float32 metres (0 = invalid) from a rectified RGB pair (H, W, 3) uint8."""
-    if p.num_disparities % 16 or p.num_disparities <= 0:
-        raise ValueError(f"num_disparities must be a positive multiple of 16, got {p.num_disparities}")
+    nd = p.disparities(fx)
+    if nd % 16 or nd <= 0:
+        raise ValueError(f"num_disparities must be a positive multiple of 16, got {nd}")
     if p.block_size % 2 == 0 or p.block_size < 1:
         raise ValueError(f"block_size must be odd and positive, got {p.block_size}")
     gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
     gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     bs = p.block_size
     sgbm = cv2.StereoSGBM_create(
-        minDisparity=0, numDisparities=p.num_disparities, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
+        minDisparity=0, numDisparities=nd, blockSize=bs, P1=8 * bs * bs, P2=32 * bs * bs,
         disp12MaxDiff=p.lr_max_diff, uniquenessRatio=p.uniqueness, speckleWindowSize=p.speckle_window,
         speckleRange=p.speckle_range, mode=cv2.STEREO_SGBM_MODE_SGBM,
     )
@@ -52,7 +59,7 @@ def sgbm_depth(left: np.ndarray, right: np.ndarray, fx: float, p: StereoParams) 
     depth[ok] = fx * p.baseline / disp[ok]
     depth[(depth < p.min_depth) | (depth > p.max_depth)] = 0.0
     # the left-most num_disparities columns have no match candidates
-    depth[:, : p.num_disparities] = 0.0
+    depth[:, :nd] = 0.0
     return depth
 
 
