@@ -185,3 +185,20 @@ def test_parse_sensor_spec():
         parse_sensor_spec("kinect_v1:shadows")
     for spec in ("kinect_v1", "kinect_v1@0.5", "kinect_v1@2:shadows=off,grazing=off"):
         assert format_sensor_spec(*parse_sensor_spec(spec)) == spec
+
+
+def test_link_or_copy_falls_back_to_a_copy(tmp_path, monkeypatch):
+    from simloc import degrade
+
+    src = tmp_path / "a.png"
+    src.write_bytes(b"data")
+    dst = tmp_path / "b.png"
+    dst.write_bytes(b"stale")
+
+    def no_link(a, b):
+        raise OSError("cross-device link")
+
+    monkeypatch.setattr(degrade.os, "link", no_link)
+    degrade.link_or_copy(src, dst)
+    assert dst.read_bytes() == b"data" and os.stat(src).st_ino != os.stat(dst).st_ino
+    assert not list(tmp_path.glob(".*.tmp"))
