@@ -155,6 +155,7 @@ def planar_patch_noise(depth_m: np.ndarray, geometry_m: np.ndarray, K: np.ndarra
 class FrameStats:
     steps_mm: dict = field(default_factory=dict)  # depth -> step, mm
     invalid_fraction: float = 0.0
+    invalid_interior: float = 0.0  # inside a 40-px margin (TUM's registration leaves the margins empty)
     edge_hole_fraction: float = 0.0
     noise_mm: dict = field(default_factory=dict)  # "lo-hi" -> median planar residual std, mm
 
@@ -164,6 +165,7 @@ def measure(depth_m: np.ndarray, geometry_m: np.ndarray, K: np.ndarray) -> Frame
     for z in STEP_DEPTHS:
         s.steps_mm[z] = quantisation_step(depth_m, z) * 1e3
     s.invalid_fraction = float((depth_m <= 0).mean())
+    s.invalid_interior = float((depth_m[40:-40, 40:-40] <= 0).mean())
     band = edge_band(geometry_m)
     s.edge_hole_fraction = float((depth_m[band] <= 0).mean()) if band.any() else float("nan")
     res, zs = planar_patch_noise(depth_m, geometry_m, K)
@@ -223,6 +225,10 @@ def table_markdown(comps: list[Comparison]) -> str:
     for c in comps:
         cells += [_fmt(100 * c.real.invalid_fraction), _fmt(100 * c.sim.invalid_fraction)]
     rows.append("| invalid pixels (%) | " + " | ".join(cells) + " | - |")
+    cells = []
+    for c in comps:
+        cells += [_fmt(100 * c.real.invalid_interior), _fmt(100 * c.sim.invalid_interior)]
+    rows.append("| invalid pixels inside a 40-px margin (%) | " + " | ".join(cells) + " | - |")
     cells = []
     for c in comps:
         cells += [_fmt(100 * c.real.edge_hole_fraction), _fmt(100 * c.sim.edge_hole_fraction)]
