@@ -44,7 +44,7 @@ class RenderConfig:
     scene: str = "room"
     frames: int | None = None  # total over all sequences; None = the scene's default
     out: str | None = None  # default data/<scene>
-    sensor: str = "ideal"
+    sensor: str = "kinect_v1"
     sensor_params: dict = field(default_factory=dict)
     seed: int = 0
     sequences: int | None = None
@@ -242,7 +242,7 @@ def render_dataset(cfg: RenderConfig) -> dict:
         plans = plan_sequences(frames, n_seq, m_seq, getattr(spec, "test_ids", None) if default_split else None)
     rig = camera_rig(cfg)
     out = Path(cfg.out or Path("data") / spec.name)
-    identity = _identity(cfg, spec, plans, rig, sensor)
+    identity = json.loads(json.dumps(_identity(cfg, spec, plans, rig, sensor)))  # as stored: tuples -> lists
     if replay is not None:
         identity["trajectory_digest"] = hashlib.sha256(
             b"".join(replay.sequences[p.seq].T_world_cam.tobytes() for p in plans)).hexdigest()[:16]

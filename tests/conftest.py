@@ -42,5 +42,5 @@ def small_dataset(tmp_path_factory):
     """A small rendered room dataset: 3 sequences x 40 frames at 160x120, ideal sensor."""
     out = tmp_path_factory.mktemp("ds") / "room"
     run_cli("render", "--scene", "room", "--frames", 120, "--sequences", 3, "--test-sequences", 1,
-            "--width", 160, "--height", 120, "--out", out, "--workers", 1, "--no-progress")
+            "--width", 160, "--height", 120, "--sensor", "ideal", "--out", out, "--workers", 1, "--no-progress")
     return out

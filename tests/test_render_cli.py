@@ -60,6 +60,8 @@ def test_same_seed_same_bytes_whatever_workers(tmp_path):
     run_cli("render", *SMALL, "--out", tmp_path / "b", "--workers", 2)
     a, b = file_bytes(tmp_path / "a"), file_bytes(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) > 100
+    # the default sensor is kinect_v1: its noise is part of what must be reproducible
+    assert json.loads((tmp_path / "a" / "manifest.json").read_text())["sensor"]["name"] == "kinect_v1"
     assert all(a[k] == b[k] for k in a)
     run_cli("render", *SMALL, "--out", tmp_path / "c", "--workers", 1, "--seed", 1)
     c = file_bytes(tmp_path / "c")
@@ -169,7 +171,7 @@ def test_7scenes_rig_colour_camera_sees_what_registration_predicts(tmp_path):
     import cv2
 
     args = ["--scene", "room", "--frames", 4, "--sequences", 2, "--test-sequences", 1,
-            "--width", 160, "--height", 120, "--workers", 1, "--no-progress"]
+            "--width", 160, "--height", 120, "--workers", 1, "--sensor", "ideal", "--no-progress"]
     run_cli("render", *args, "--out", tmp_path / "reg", "--rig", "registered")
     run_cli("render", *args, "--out", tmp_path / "7s", "--rig", "7scenes")
     rig = read_camera_json(tmp_path / "7s" / "camera.json")

@@ -44,7 +44,7 @@ def add_arguments(p):
                         "or a path to a .toml scene file or a mesh file (.obj .ply .glb .gltf .off .stl)")
     p.add_argument("--frames", type=int, default=None, help="total frames over all sequences (default: the scene's)")
     p.add_argument("--out", default=None, help="output folder (default: data/<scene>)")
-    p.add_argument("--sensor", default="ideal", help=f"sensor model: {', '.join(sensor_names())}")
+    p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
                    help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
     p.add_argument("--seed", type=int, default=0, help="seed of trajectories and sensor noise")
