@@ -77,5 +77,6 @@ def format_summary(s: dict) -> str:
                      f"{100 * q['valid_depth']:>9.1f}  {'complete' if q['complete'] else 'INCOMPLETE'}")
     if s["extent_min"]:
         lo, hi = s["extent_min"], s["extent_max"]
-        lines.append(f"camera positions: x {lo[0]:.2f}..{hi[0]:.2f}  y {lo[1]:.2f}..{hi[1]:.2f}  z {lo[2]:.2f}..{hi[2]:.2f} m")
+        axes = "  ".join(f"{a} {lo[i]:.2f}..{hi[i]:.2f}" for i, a in enumerate("xyz"))
+        lines.append(f"camera positions: {axes} m")
     return "\n".join(lines)

@@ -256,7 +256,8 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
         roles = ok.get("materials", "table", {})
         for role, mname in roles.items():
             if mname not in spec.materials:
-                raise ok.err(f"materials.{role}", f"unknown material {mname!r}; defined: {', '.join(sorted(spec.materials))}")
+                defined = ", ".join(sorted(spec.materials))
+                raise ok.err(f"materials.{role}", f"unknown material {mname!r}; defined: {defined}")
         path = ok.get("path", "string", None)
         if typ == "mesh":
             if path is None:

@@ -117,7 +117,8 @@ def plan_sequence(scene: BuiltScene, seq_index: int, n_sequences: int, n_frames:
     lo, hi = np.asarray(cam.volume_min), np.asarray(cam.volume_max)
 
     # progress along the tour
-    v_mean = rng.uniform(cam.speed[0] + 0.25 * (cam.speed[1] - cam.speed[0]), cam.speed[1] - 0.15 * (cam.speed[1] - cam.speed[0]))
+    lo_v, hi_v = cam.speed
+    v_mean = rng.uniform(lo_v + 0.25 * (hi_v - lo_v), hi_v - 0.15 * (hi_v - lo_v))
     v = v_mean * (1.0 + 0.4 * smooth_noise(n_frames, fps, rng, motion.periods))
     v = np.clip(v, 0.5 * cam.speed[0], cam.speed[1])
     s0 = tour.length * (seq_index / n_sequences + rng.uniform(-0.02, 0.02))

@@ -9,9 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch  # noqa: F401  (import order matters, see above)
-
 import pytest
+import torch  # noqa: F401  (import order matters, see above; pytest imports no OpenGL)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"

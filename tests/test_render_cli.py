@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from tests.conftest import ROOT, run_cli
 
 from simloc.geometry import rigidity_error
 from simloc.sevenscenes import read_camera_json, read_depth_png, read_pose, read_split
+from tests.conftest import ROOT, run_cli
 
 SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,
          "--width", 96, "--height", 72, "--no-progress"]

@@ -55,7 +55,8 @@ def add_arguments(p):
     p.add_argument("--focal", type=float, default=None,
                    help="depth camera focal length, px (default 585 at 640 px width, scaled with --width)")
     p.add_argument("--rig", choices=RIGS, default="registered",
-                   help="registered: one camera for colour and depth; 7scenes: colour f=525 camera 2.5 cm beside the depth camera")
+                   help="registered: one camera for colour and depth; "
+                        "7scenes: colour from an f=525 camera 2.5 cm beside the depth camera")
     p.add_argument("--workers", type=int, default=0, help="render processes (0 = one per core)")
     p.add_argument("--shard", type=str, default="1/1", help="render only share I of N of the sequences")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
