@@ -7,7 +7,7 @@ Both render the same poses in this process (render only, no PNG). Then the end-t
 command `simloc render --scene room --frames N` (PNG writing and workers included) is timed.
 Each figure is the median of --repeats runs.
 
-    python benchmarks/render.py [--frames 100] [--repeats 3] [--e2e-frames 2000]
+    python benchmarks/render.py [--frames 30] [--repeats 3] [--e2e-frames 2000]
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def time_end_to_end(frames: int, sensor: str) -> float:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--frames", type=int, default=30, help="frames per render-only measurement")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--e2e-frames", type=int, default=2000, help="0 to skip the end-to-end command")
     ap.add_argument("--sensor", default="ideal", help="sensor of the end-to-end run")
