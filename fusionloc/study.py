@@ -194,7 +194,8 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str]) ->
                 cells.append(f"{t:.2f} m, {r:.1f}°")
             else:
                 cells.append(f"{t:.2f} ± {ts:.2f} m, {r:.1f} ± {rs:.1f}° (n={n})")
-        lines.append(f"| {c} | {100 * valid:.0f} % | " + " | ".join(cells) + " |")
+        shown = "-" if not np.isfinite(valid) else f"{100 * valid:.0f} %"
+        lines.append(f"| {c} | {shown} | " + " | ".join(cells) + " |")
     base = next((r["mean_position_baseline_m"] for r in rows), None)
     if base is not None:
         lines.append("")
