@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean-venv sysdeps venv
+.PHONY: demo render test test-slow lint bench clean-venv sysdeps venv
 
 sysdeps:
 	@bash scripts/install_sysdeps.sh
@@ -20,8 +20,15 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# The main job on its defaults: a Kinect-like room dataset at 640x480 (data/room, about a
+# minute), then the whole learning pipeline at a CPU-friendly size (runs/demo/report.md,
+# about 20 minutes on 2 cores). Both steps resume where a killed run stopped.
 demo: $(STAMP)
-	$(BIN)/simloc render --scene room --frames 2000
+	$(BIN)/simloc render --scene room --frames 2000 --resume
+	$(BIN)/fusionloc demo --out runs/demo
+
+render: $(STAMP)
+	$(BIN)/simloc render --scene room --frames 2000 --resume
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -34,6 +41,9 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render.py
+	$(BIN)/python benchmarks/sensors.py
+	$(BIN)/python benchmarks/pointnet.py
+	$(BIN)/python benchmarks/train.py
 
 clean-venv:
 	rm -rf $(VENV)
