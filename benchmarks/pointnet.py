@@ -4,8 +4,14 @@ B = 64, N = 1024 on the CPU: the vectorised fusionloc versions against plain one
 
     .venv/bin/python benchmarks/pointnet.py [--batch 64] [--points 1024] [--repeat 3]
 """
+# ruff: noqa: E402
 
 from __future__ import annotations
+
+import os
+
+# passive OpenMP waiting, set before torch loads (see fusionloc/__init__.py)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import time

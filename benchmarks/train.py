@@ -7,8 +7,14 @@ samples/s, FusionLoc's step time relative to ResNet34 alone, and predict latency
 Without --data a small box-room scene with analytic depth is written to a temporary folder
 (640x480 frames, so decoding costs what it costs on 7-Scenes).
 """
+# ruff: noqa: E402
 
 from __future__ import annotations
+
+import os
+
+# passive OpenMP waiting, set before torch loads (see fusionloc/__init__.py)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse
 import tempfile
