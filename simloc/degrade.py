@@ -273,7 +273,9 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         else:
             import multiprocessing as mp
 
-            ctx = mp.get_context("fork" if hasattr(os, "fork") else "spawn")
+            # not "fork": a parent that has used OpenCV's thread pool would hand its children a
+            # dead pool (they hang on their first cv2 call); spawn, as simloc render does
+            ctx = mp.get_context("spawn")
             with ctx.Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
                 for (_, a, b), _n in zip(tasks, pool.imap(degrade_frames, tasks)):
                     if bar is not None:

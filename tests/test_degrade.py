@@ -202,3 +202,17 @@ def test_link_or_copy_falls_back_to_a_copy(tmp_path, monkeypatch):
     degrade.link_or_copy(src, dst)
     assert dst.read_bytes() == b"data" and os.stat(src).st_ino != os.stat(dst).st_ino
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+@pytest.mark.timeout(300)
+def test_workers_start_cleanly_after_the_parent_used_opencv_threads(tmp_path):
+    """A forked worker would inherit a dead OpenCV thread pool and hang; degrade spawns."""
+    threads = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(2)
+        cv2.GaussianBlur(np.zeros((480, 640), np.float32), (31, 31), 0)
+        src = make_dataset(tmp_path / "in", frames=4)
+        assert main(["degrade", "--in", str(src), "--out", str(tmp_path / "out"), "--workers", "2"]) == 0
+    finally:
+        cv2.setNumThreads(threads)
+    assert len(list((tmp_path / "out").glob("seq-*/frame-*.depth.png"))) == 8

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import functools
+from statistics import NormalDist
 
 import cv2
 import numpy as np
-from scipy.special import ndtri
 
 # 256 equiprobable Gaussian quantiles, rescaled to unit variance: one random byte -> one sample.
 # The tails are cut at about 2.9 sigma, which image and depth noise never notice.
-GAUSS_LUT = ndtri((np.arange(256) + 0.5) / 256).astype(np.float32)
+GAUSS_LUT = np.array([NormalDist().inv_cdf((i + 0.5) / 256) for i in range(256)], dtype=np.float32)
 GAUSS_LUT /= GAUSS_LUT.std()
 
 
