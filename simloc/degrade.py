@@ -190,7 +190,11 @@ def read_manifest(root: Path) -> dict:
 def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name: str,
                     sensor_params: dict, workers: int = 2, chunk: int = 25,
                     progress: bool = True) -> dict:
-    """Write the degraded dataset at dst. Returns its manifest. Resumes an interrupted run."""
+    """Write the degraded dataset at dst. Returns its manifest. Resumes an interrupted run.
+
+    With workers > 1 the workers are spawned (not forked), so a script that calls this must do
+    so under `if __name__ == "__main__":`.
+    """
     src, dst = Path(src), Path(dst)
     if not src.is_dir():
         raise SimlocError(f"--in {src}: not a folder")
