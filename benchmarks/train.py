@@ -45,7 +45,10 @@ def fake_batch(B, S, N):
             "points": torch.rand(B, N, 3) * torch.tensor([3.0, 2.0, 4.0])}
 
 
-def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool = False) -> float:
+def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool = False
+              ) -> tuple[float, float]:
+    """(samples/s wall clock, CPU seconds per sample summed over threads). The CPU time is
+    the steadier figure on a shared machine (with passive OpenMP waiting)."""
     crit = MapNetLoss()
     opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=1e-4)
     model.train()
@@ -60,10 +63,11 @@ def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool 
         opt.step()
 
     one()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(steps):
         one()
-    return B * steps / (time.perf_counter() - t)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    return B * steps / wall, cpu / (B * steps)
 
 
 def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) -> float:
@@ -113,18 +117,21 @@ def main() -> None:
         configs.insert(0, ("paper: resnet34, 224 px, 1024 points, SSG PointNet++", 224, 1024,
                            ModelConfig(pretrained="none")))
     for title, S, N, cfg in configs:
-        print(f"\n### {title}\n\n| model | training samples/s |\n|---|---|")
+        print(f"\n### {title}\n\n| model | training samples/s (wall) | CPU ms per sample |"
+              "\n|---|---|---|")
         batch = fake_batch(a.batch, S, N)
         rates = {}
         for name in ["fusionloc", "pointnet_pose", "depth_posenet", "posenet", "rgbd_posenet"]:
             rates[name] = step_rate(build_model(name, cfg), batch, a.steps)
-            print(f"| {name} | {rates[name]:.1f} |")
+            print(f"| {name} | {rates[name][0]:.1f} | {rates[name][1] * 1000:.0f} |")
         trunk = torch.nn.Sequential(ResNetTrunk(cfg.backbone, "none"))
         rates["trunk"] = step_rate(trunk, batch, a.steps, trunk_only=True)
-        print(f"| {cfg.backbone} alone (no head) | {rates['trunk']:.1f} |")
-        print(f"\nFusionLoc step time / {cfg.backbone} alone: "
-              f"{rates['trunk'] / rates['fusionloc']:.2f}x "
-              f"(+{(rates['trunk'] / rates['fusionloc'] - 1) * 100:.0f} %)")
+        print(f"| {cfg.backbone} alone (no head) | {rates['trunk'][0]:.1f} | "
+              f"{rates['trunk'][1] * 1000:.0f} |")
+        r_wall = rates["trunk"][0] / rates["fusionloc"][0]
+        r_cpu = rates["fusionloc"][1] / rates["trunk"][1]
+        print(f"\nFusionLoc step time / {cfg.backbone} alone: {r_wall:.2f}x wall clock, "
+              f"{r_cpu:.2f}x CPU time (+{(r_cpu - 1) * 100:.0f} %)")
         m = build_model("fusionloc", cfg).eval()
         one = fake_batch(1, S, N)
         with torch.no_grad():
