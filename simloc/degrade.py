@@ -86,7 +86,7 @@ def _png_chunk(tag: bytes, data: bytes) -> bytes:
 
 
 def encode_png16(img: np.ndarray) -> bytes:
-    """PNG bytes of an (H, W) uint16 image: 'Up' filter on every row, Huffman-only deflate.
+    """PNG bytes of an (H, W) uint16 image: 'Up' filter on every row, run-length deflate.
 
     About twice as fast as cv2.imencode at its fastest setting on sensor depth, at a similar
     size; any PNG reader decodes it (the tests check cv2 round trips it exactly).
@@ -101,7 +101,7 @@ def encode_png16(img: np.ndarray) -> bytes:
     raw[0, 0] = 0
     raw[0, 1:] = be[0]
     np.subtract(be[1:], be[:-1], out=raw[1:, 1:])  # wraps modulo 256, as PNG wants
-    c = zlib.compressobj(1, zlib.DEFLATED, 15, 9, zlib.Z_HUFFMAN_ONLY)
+    c = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
     data = c.compress(raw.data) + c.flush()
     ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
     return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", data)
