@@ -30,9 +30,9 @@ from simloc.sevenscenes import (
     DEPTH_SCALE,
     atomic_write_bytes,
     atomic_write_json,
+    decode_depth_mm,
     frame_stem,
     read_camera_json,
-    read_depth_png,
     read_pose,
     sequence_dir_name,
     write_camera_json,
@@ -108,20 +108,87 @@ def encode_png16(img: np.ndarray) -> bytes:
             + _png_chunk(b"IEND", b""))
 
 
+def decode_png_gray(data: bytes) -> np.ndarray | None:
+    """Decode a non-interlaced 8- or 16-bit greyscale PNG whose rows all use filter None, Sub or
+    Up (what simloc's writers produce), faster than cv2; None for anything else (use cv2)."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        return None
+    pos, idat, ihdr = 8, [], None
+    while pos + 8 <= len(data):
+        (n,) = struct.unpack(">I", data[pos:pos + 4])
+        tag = data[pos + 4:pos + 8]
+        if tag == b"IHDR":
+            ihdr = struct.unpack(">IIBBBBB", data[pos + 8:pos + 21])
+        elif tag == b"IDAT":
+            idat.append(data[pos + 8:pos + 8 + n])
+        elif tag == b"IEND":
+            break
+        pos += 12 + n
+    if ihdr is None or not idat:
+        return None
+    w, h, depth, colour, _, _, interlace = ihdr
+    if colour != 0 or interlace != 0 or depth not in (8, 16):
+        return None
+    bpp = depth // 8
+    try:
+        raw = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
+    except zlib.error:
+        return None
+    if raw.size != h * (w * bpp + 1):
+        return None
+    raw = raw.reshape(h, w * bpp + 1)
+    kinds = np.unique(raw[:, 0])
+    body = raw[:, 1:]
+    if kinds.size != 1 or kinds[0] > 2:
+        return None
+    if kinds[0] == 1:  # Sub: running sum along the row, one byte lane per sample byte
+        rec = np.empty_like(body)
+        for k in range(bpp):
+            np.cumsum(body[:, k::bpp], axis=1, dtype=np.uint8, out=rec[:, k::bpp])
+    elif kinds[0] == 2:  # Up: running sum down the columns
+        rec = np.cumsum(body, axis=0, dtype=np.uint8)
+    else:
+        rec = body
+    if depth == 16:
+        return rec.view(">u2").reshape(h, w).astype(np.uint16)
+    return np.ascontiguousarray(rec)
+
+
+def read_png_gray(path: Path) -> np.ndarray:
+    """A greyscale PNG as stored (uint8 or uint16), by `decode_png_gray` or else cv2."""
+    import cv2
+
+    data = path.read_bytes()
+    img = decode_png_gray(data)
+    if img is None:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise SimlocError(f"{path}: cannot decode the image (corrupt or not a PNG)")
+    return img
+
+
 def encode_depth_png(depth_m: np.ndarray) -> bytes:
     """Depth PNG bytes in the dataset's format (uint16 mm, 65535 invalid)."""
     return encode_png16(depth_to_mm(depth_m))
 
 
-def read_material(path: Path, shape) -> np.ndarray | None:
-    import cv2
+def read_ideal_depth(path: Path) -> np.ndarray:
+    """depth.ideal.png as float32 metres, 0 where nothing was hit."""
+    if not path.is_file():
+        raise SimlocError(f"{path}: missing; degrade needs the ideal depth (depth.ideal.png)")
+    raw = read_png_gray(path)
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise SimlocError(f"{path}: expected a single-channel 16-bit depth PNG, got {raw.ndim}-D {raw.dtype}")
+    return decode_depth_mm(raw)
 
+
+def read_material(path: Path, shape) -> np.ndarray | None:
     if not path.is_file():
         return None
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None or m.shape != tuple(shape):
+    m = read_png_gray(path)
+    if m.shape != tuple(shape) or m.dtype != np.uint8:
         raise SimlocError(f"{path}: cannot read the material mask as a {shape} uint8 image")
-    return m.astype(np.uint8, copy=False)
+    return m
 
 
 # ---------------------------------------------------------------- worker side
@@ -154,7 +221,7 @@ def degrade_frames(task: tuple[int, int, int]) -> int:
         if (ddir / f"{stem}.pose.txt").is_file():
             T_prev = T
             continue
-        ideal = read_depth_png(sdir / f"{stem}.depth.ideal.png")
+        ideal = read_ideal_depth(sdir / f"{stem}.depth.ideal.png")
         flags = read_material(sdir / f"{stem}.material.png", ideal.shape)
         ctx = FrameContext(K_depth=job.K_depth, material_flags=flags, T_world_cam=T,
                            T_world_cam_prev=T_prev, fps=job.fps, seed=job.seed, sequence=seq,

@@ -216,3 +216,27 @@ def test_workers_start_cleanly_after_the_parent_used_opencv_threads(tmp_path):
     finally:
         cv2.setNumThreads(threads)
     assert len(list((tmp_path / "out").glob("seq-*/frame-*.depth.png"))) == 8
+
+
+def test_fast_png_reader_matches_cv2_on_simloc_files(tmp_path):
+    from simloc.degrade import decode_png_gray, read_png_gray
+
+    rng = np.random.default_rng(1)
+    depth16 = rng.integers(0, 65536, (37, 53), dtype=np.uint16)
+    mask8 = (rng.random((37, 53)) < 0.2).astype(np.uint8) * 3
+    files = {
+        "sub16.png": encode_png(depth16, rgb=False),  # the writers' SUB filter
+        "sub8.png": encode_png(mask8, rgb=False),
+        "up16.png": encode_png16(depth16),
+    }
+    ok, adaptive = cv2.imencode(".png", depth16)  # OpenCV's own choice of filters
+    files["cv2.png"] = adaptive.tobytes()
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+        ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        got = read_png_gray(tmp_path / name)
+        assert got.dtype == ref.dtype
+        np.testing.assert_array_equal(got, ref)
+    assert decode_png_gray(files["sub16.png"]) is not None and decode_png_gray(b"not a png") is None
+    rgb = encode_png(rng.integers(0, 256, (8, 8, 3), dtype=np.uint8), rgb=True)
+    assert decode_png_gray(rgb) is None  # colour: left to cv2
