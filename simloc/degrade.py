@@ -97,8 +97,7 @@ def encode_png16(img: np.ndarray) -> bytes:
     h, w = img.shape
     be = img.astype(">u2").view(np.uint8).reshape(h, 2 * w)
     raw = np.empty((h, 2 * w + 1), np.uint8)
-    raw[:, 0] = 2  # filter type Up
-    raw[0, 0] = 0
+    raw[:, 0] = 2  # filter type Up (the first row's prior row counts as zeros)
     raw[0, 1:] = be[0]
     np.subtract(be[1:], be[:-1], out=raw[1:, 1:])  # wraps modulo 256, as PNG wants
     c = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
