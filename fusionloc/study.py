@@ -56,32 +56,22 @@ class DepthCondition:
 
 
 def parse_condition(text: str) -> DepthCondition:
-    """'kinect_v1@2:shadows=off,grazing=off' -> DepthCondition."""
+    """'kinect_v1@2:shadows=off,grazing=off' -> DepthCondition (grammar: simloc.sensors.spec)."""
     from simloc.sensors import sensor_names
+    from simloc.sensors.spec import parse_sensor_spec
 
     text = text.strip()
-    head, *opts = text.split(":")
-    name, _, scale = head.partition("@")
+    try:
+        name, params = parse_sensor_spec(text)
+    except ValueError as e:
+        raise StudyError(f"depth condition: {e}") from None
     if name not in sensor_names():
         raise StudyError(f"depth condition {text!r}: unknown sensor {name!r}; known: {', '.join(sensor_names())}")
-    cond = DepthCondition(label=text, sensor=name)
-    if scale:
-        try:
-            cond.noise_scale = float(scale)
-        except ValueError:
-            raise StudyError(f"depth condition {text!r}: noise scale {scale!r} is not a number") from None
-        if cond.noise_scale < 0:
-            raise StudyError(f"depth condition {text!r}: noise scale must be >= 0")
-    for group in opts:
-        for item in filter(None, group.split(",")):
-            if item == "near":
-                cond.near_mode = True
-                continue
-            key, _, value = item.partition("=")
-            if value != "off":
-                raise StudyError(f"depth condition {text!r}: expected EFFECT=off or 'near', got {item!r}")
-            cond.off.append(key)
-    if name == "stereo" and (cond.noise_scale is not None or cond.off):
+    cond = DepthCondition(label=text, sensor=name, noise_scale=params.get("noise_scale"),
+                          off=list(params.get("off", [])), near_mode=bool(params.get("near_mode")))
+    if cond.noise_scale is not None and cond.noise_scale < 0:
+        raise StudyError(f"depth condition {text!r}: noise scale must be >= 0")
+    if name == "stereo" and (cond.noise_scale is not None or cond.off or cond.near_mode):
         raise StudyError(f"depth condition {text!r}: stereo takes no noise scale or effect switches")
     return cond
 

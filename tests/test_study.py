@@ -24,8 +24,11 @@ def test_condition_grammar():
         parse_condition("sonar")
     with pytest.raises(StudyError, match="not a number"):
         parse_condition("kinect_v1@x")
+    assert parse_condition("kinect_v1:shadows=on").off == []  # 'on' leaves an effect on
     with pytest.raises(StudyError, match="EFFECT=off"):
-        parse_condition("kinect_v1:shadows=on")
+        parse_condition("kinect_v1:shadows=maybe")
+    with pytest.raises(StudyError, match="stereo takes no"):
+        parse_condition("stereo@2")
 
 
 def _cells(out):

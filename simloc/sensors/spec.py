@@ -4,10 +4,11 @@ from __future__ import annotations
 
 
 def parse_sensor_spec(spec: str) -> tuple[str, dict]:
-    """Parse NAME[@NOISE_SCALE][:EFFECT=off,...] into (name, params) for get_sensor.
+    """Parse NAME[@NOISE_SCALE][:EFFECT=off,...][,near] into (name, params) for get_sensor.
 
     'kinect_v1@2:shadows=off,grazing=off' -> ('kinect_v1', {'noise_scale': 2.0,
-    'off': ['shadows', 'grazing']}). An effect set to 'on' is simply not switched off.
+    'off': ['shadows', 'grazing']}). An effect set to 'on' is simply not switched off;
+    the word 'near' asks for near mode ({'near_mode': True}).
     """
     name, _, rest = spec.partition(":")
     name, _, scale = name.partition("@")
@@ -18,7 +19,10 @@ def parse_sensor_spec(spec: str) -> tuple[str, dict]:
         except ValueError:
             raise ValueError(f"sensor spec {spec!r}: noise scale {scale!r} is not a number") from None
     off = []
-    for item in filter(None, rest.split(",")):
+    for item in filter(None, rest.replace(":", ",").split(",")):
+        if item == "near":
+            params["near_mode"] = True
+            continue
         effect, _, state = item.partition("=")
         if state not in ("off", "on"):
             raise ValueError(f"sensor spec {spec!r}: expected EFFECT=off or EFFECT=on, got {item!r}")
@@ -34,6 +38,7 @@ def format_sensor_spec(name: str, params: dict) -> str:
     out = name
     if "noise_scale" in params:
         out += f"@{params['noise_scale']:g}"
-    if params.get("off"):
-        out += ":" + ",".join(f"{e}=off" for e in params["off"])
+    items = [f"{e}=off" for e in params.get("off", [])] + (["near"] if params.get("near_mode") else [])
+    if items:
+        out += ":" + ",".join(items)
     return out
