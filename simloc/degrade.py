@@ -13,9 +13,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import struct
 import tempfile
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,11 +24,11 @@ from simloc.errors import SimlocError
 from simloc.sensors.base import FrameContext, frame_rng, get_sensor
 from simloc.sensors.kinect_v1 import DEGRADE_STREAM
 from simloc.sevenscenes import (
-    DEPTH_INVALID,
-    DEPTH_SCALE,
     atomic_write_bytes,
     atomic_write_json,
     decode_depth_mm,
+    encode_depth_mm,
+    encode_png,
     frame_stem,
     read_camera_json,
     read_pose,
@@ -73,102 +71,19 @@ def link_or_copy(src: Path, dst: Path) -> None:
         raise
 
 
-def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
-    """float32 metres (0 = invalid) -> uint16 millimetres, 65535 invalid (float32 arithmetic)."""
-    d = np.asarray(depth_m, dtype=np.float32)
-    mm = np.rint(d * np.float32(DEPTH_SCALE))
-    ok = (mm > 0) & (mm < DEPTH_INVALID)  # also false for NaN
-    return np.where(ok, mm, np.float32(DEPTH_INVALID)).astype(np.uint16)
-
-
-def _png_chunk(tag: bytes, data: bytes) -> bytes:
-    return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
-
-
-def encode_png16(img: np.ndarray) -> bytes:
-    """PNG bytes of an (H, W) uint16 image: 'Up' filter on every row, run-length deflate.
-
-    About twice as fast as cv2.imencode at its fastest setting on sensor depth, at a similar
-    size; any PNG reader decodes it (the tests check cv2 round trips it exactly).
-    """
-    img = np.asarray(img)
-    if img.dtype != np.uint16 or img.ndim != 2:
-        raise ValueError(f"encode_png16: expected (H, W) uint16, got {img.shape} {img.dtype}")
-    h, w = img.shape
-    be = img.astype(">u2").view(np.uint8).reshape(h, 2 * w)
-    raw = np.empty((h, 2 * w + 1), np.uint8)
-    raw[:, 0] = 2  # filter type Up (the first row's prior row counts as zeros)
-    raw[0, 1:] = be[0]
-    np.subtract(be[1:], be[:-1], out=raw[1:, 1:])  # wraps modulo 256, as PNG wants
-    c = zlib.compressobj(1, zlib.DEFLATED, 15, 8, zlib.Z_RLE)
-    data = c.compress(raw.data) + c.flush()
-    ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", data)
-            + _png_chunk(b"IEND", b""))
-
-
-def decode_png_gray(data: bytes) -> np.ndarray | None:
-    """Decode a non-interlaced 8- or 16-bit greyscale PNG whose rows all use filter None, Sub or
-    Up (what simloc's writers produce), faster than cv2; None for anything else (use cv2)."""
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        return None
-    pos, idat, ihdr = 8, [], None
-    while pos + 8 <= len(data):
-        (n,) = struct.unpack(">I", data[pos:pos + 4])
-        tag = data[pos + 4:pos + 8]
-        if tag == b"IHDR":
-            ihdr = struct.unpack(">IIBBBBB", data[pos + 8:pos + 21])
-        elif tag == b"IDAT":
-            idat.append(data[pos + 8:pos + 8 + n])
-        elif tag == b"IEND":
-            break
-        pos += 12 + n
-    if ihdr is None or not idat:
-        return None
-    w, h, depth, colour, _, _, interlace = ihdr
-    if colour != 0 or interlace != 0 or depth not in (8, 16):
-        return None
-    bpp = depth // 8
-    try:
-        raw = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
-    except zlib.error:
-        return None
-    if raw.size != h * (w * bpp + 1):
-        return None
-    raw = raw.reshape(h, w * bpp + 1)
-    kinds = np.unique(raw[:, 0])
-    body = raw[:, 1:]
-    if kinds.size != 1 or kinds[0] > 2:
-        return None
-    if kinds[0] == 1:  # Sub: running sum along the row, one byte lane per sample byte
-        rec = np.empty_like(body)
-        for k in range(bpp):
-            np.cumsum(body[:, k::bpp], axis=1, dtype=np.uint8, out=rec[:, k::bpp])
-    elif kinds[0] == 2:  # Up: running sum down the columns
-        rec = np.cumsum(body, axis=0, dtype=np.uint8)
-    else:
-        rec = body
-    if depth == 16:
-        return rec.view(">u2").reshape(h, w).astype(np.uint16)
-    return np.ascontiguousarray(rec)
-
-
 def read_png_gray(path: Path) -> np.ndarray:
-    """A greyscale PNG as stored (uint8 or uint16), by `decode_png_gray` or else cv2."""
+    """A greyscale PNG as stored (uint8 or uint16), through OpenCV."""
     import cv2
 
-    data = path.read_bytes()
-    img = decode_png_gray(data)
-    if img is None:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise SimlocError(f"{path}: cannot decode the image (corrupt or not a PNG)")
     return img
 
 
 def encode_depth_png(depth_m: np.ndarray) -> bytes:
-    """Depth PNG bytes in the dataset's format (uint16 mm, 65535 invalid)."""
-    return encode_png16(depth_to_mm(depth_m))
+    """Depth PNG bytes in the dataset's format (uint16 mm, 65535 invalid), as simloc render writes them."""
+    return encode_png(encode_depth_mm(depth_m), rgb=False)
 
 
 def read_ideal_depth(path: Path) -> np.ndarray:

@@ -10,7 +10,12 @@ import sys
 from pathlib import Path
 
 import pytest
-import torch  # noqa: F401  (import order matters, see above; pytest imports no OpenGL)
+
+# Idle OpenMP threads sleep instead of spinning: on a loaded 2-core machine spinning made
+# torch 5-6x slower (fusionloc sets the same when it is imported before torch).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402, F401  (import order matters, see above; pytest imports no OpenGL)
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"

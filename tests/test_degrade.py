@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from simloc.cli import main
-from simloc.degrade import encode_png16
 from simloc.sensors.kinect_v1 import DEPTH_EFFECTS
 from simloc.sensors.spec import format_sensor_spec, parse_sensor_spec
 from simloc.sensors.synthetic import box_on_wall, tilted_plane
@@ -18,7 +17,6 @@ from simloc.sevenscenes import (
     CameraRig,
     PinholeIntrinsics,
     atomic_write_bytes,
-    encode_depth_mm,
     encode_png,
     frame_stem,
     read_depth_png,
@@ -163,17 +161,6 @@ def test_degrade_errors(tmp_path, capsys):
     assert "depth.ideal.png" in capsys.readouterr().err
 
 
-def test_encode_png16_round_trips_through_cv2():
-    rng = np.random.default_rng(0)
-    for img in (rng.integers(0, 65536, (37, 53), dtype=np.uint16),
-                encode_depth_mm(box_on_wall(1.2, 3.3)), np.full((4, 4), 65535, np.uint16)):
-        dec = cv2.imdecode(np.frombuffer(encode_png16(img), np.uint8), cv2.IMREAD_UNCHANGED)
-        assert dec.dtype == np.uint16
-        np.testing.assert_array_equal(dec, img)
-    with pytest.raises(ValueError):
-        encode_png16(np.zeros((4, 4), np.uint8))
-
-
 def test_parse_sensor_spec():
     assert parse_sensor_spec("kinect_v1") == ("kinect_v1", {})
     assert parse_sensor_spec("kinect_v1@2:shadows=off,grazing=off") == (
@@ -216,27 +203,3 @@ def test_workers_start_cleanly_after_the_parent_used_opencv_threads(tmp_path):
     finally:
         cv2.setNumThreads(threads)
     assert len(list((tmp_path / "out").glob("seq-*/frame-*.depth.png"))) == 8
-
-
-def test_fast_png_reader_matches_cv2_on_simloc_files(tmp_path):
-    from simloc.degrade import decode_png_gray, read_png_gray
-
-    rng = np.random.default_rng(1)
-    depth16 = rng.integers(0, 65536, (37, 53), dtype=np.uint16)
-    mask8 = (rng.random((37, 53)) < 0.2).astype(np.uint8) * 3
-    files = {
-        "sub16.png": encode_png(depth16, rgb=False),  # the writers' SUB filter
-        "sub8.png": encode_png(mask8, rgb=False),
-        "up16.png": encode_png16(depth16),
-    }
-    ok, adaptive = cv2.imencode(".png", depth16)  # OpenCV's own choice of filters
-    files["cv2.png"] = adaptive.tobytes()
-    for name, data in files.items():
-        (tmp_path / name).write_bytes(data)
-        ref = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-        got = read_png_gray(tmp_path / name)
-        assert got.dtype == ref.dtype
-        np.testing.assert_array_equal(got, ref)
-    assert decode_png_gray(files["sub16.png"]) is not None and decode_png_gray(b"not a png") is None
-    rgb = encode_png(rng.integers(0, 256, (8, 8, 3), dtype=np.uint8), rgb=True)
-    assert decode_png_gray(rgb) is None  # colour: left to cv2
