@@ -121,8 +121,3 @@ def axis_angle_to_rotation(rotvec: np.ndarray) -> np.ndarray:
     """Rotation vectors (..., 3) in radians to rotation matrices (..., 3, 3)."""
     v = np.asarray(rotvec, dtype=np.float64)
     return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(*v.shape[:-1], 3, 3)
-
-
-def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
-    """3x3 pinhole intrinsics."""
-    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])

@@ -14,7 +14,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -328,7 +328,3 @@ def render_dataset(cfg: RenderConfig) -> dict:
     atomic_write_json(out / "manifest.json", manifest)
     return {"out": str(out), "rendered": total, "skipped": skipped, "seconds": seconds,
             "fps": total / seconds if seconds > 0 and total else 0.0, "workers": workers}
-
-
-def config_dict(cfg: RenderConfig) -> dict:
-    return asdict(cfg)

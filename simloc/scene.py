@@ -427,7 +427,3 @@ def compute_free_space(spec: SceneSpec, items, collision: trimesh.Trimesh, pitch
         free[0, :, :] = free[-1, :, :] = free[:, 0, :] = free[:, -1, :] = free[:, :, 0] = free[:, :, -1] = False
     clearance = ndimage.distance_transform_edt(free).astype(np.float32) * pitch
     return FreeSpace(origin=origin, pitch=pitch, clearance=clearance)
-
-
-def material_by_name(spec: SceneSpec, name: str) -> MaterialSpec:
-    return spec.materials[name]
