@@ -244,21 +244,33 @@ def add_study_parser(sub, formatter_class, add_train_options) -> None:
     s.set_defaults(_run=cmd_study)
 
 
+def split_conditions(text: str) -> list[str]:
+    """'ideal,kinect_v1@1:shadows=off,grazing=off,near,blur11' -> conditions. Commas also separate
+    a condition's effect list, so a token starts a new condition only when it begins with a sensor
+    name; anything else ('grazing=off', 'near') continues the previous one."""
+    import re
+
+    from simloc.sensors import sensor_names
+
+    names = set(sensor_names())
+    out: list[str] = []
+    for tok in (t.strip() for t in text.split(",")):
+        if not tok:
+            continue
+        if out and re.split(r"[@:]", tok, maxsplit=1)[0] not in names:
+            out[-1] += "," + tok
+        else:
+            out.append(tok)
+    return out
+
+
 def cmd_study(a) -> int:
     from fusionloc.cli import train_config_from_args
 
     base = train_config_from_args(a)
-    conds = [c.strip() for c in a.depth.split(",") if c.strip()]
-    # conditions contain commas only inside effect lists: re-join "kinect_v1@1:shadows=off,grazing=off"
-    merged: list[str] = []
-    for c in conds:
-        if merged and "=" in c and ":" not in c and "@" not in c and c.split("=")[0].isidentifier() \
-                and ":" in merged[-1]:
-            merged[-1] += "," + c
-        else:
-            merged.append(c)
     models = [m.strip() for m in a.models.split(",") if m.strip()]
-    path = run_study(a.data, models, merged, base, seeds=a.seeds, out=a.out, workers_degrade=a.degrade_workers)
+    path = run_study(a.data, models, split_conditions(a.depth), base, seeds=a.seeds, out=a.out,
+                     workers_degrade=a.degrade_workers)
     print((path.parent / "results.md").read_text(), end="")
     print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
     return 0

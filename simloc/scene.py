@@ -407,8 +407,7 @@ def compute_free_space(spec: SceneSpec, items, collision: trimesh.Trimesh, pitch
             continue
         if part.solid is None:
             continue
-        wb = trimesh.transform_points(part.mesh.bounds_corners if hasattr(part.mesh, "bounds_corners")
-                                      else trimesh.bounds.corners(part.mesh.bounds), T)
+        wb = trimesh.transform_points(trimesh.bounds.corners(part.mesh.bounds), T)
         i0 = np.clip(np.floor((wb.min(0) - origin) / pitch).astype(int), 0, shape - 1)
         i1 = np.clip(np.ceil((wb.max(0) - origin) / pitch).astype(int) + 1, 0, shape)
         if np.any(i1 <= i0):

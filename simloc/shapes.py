@@ -66,6 +66,12 @@ def _size(size, n=3):
     return s
 
 
+def _four_legs(w: float, d: float, leg: float, height: float) -> list[Part]:
+    """Square legs of side `leg` standing on the floor at the corners of a w x d footprint."""
+    return [box_part([sx * (w / 2 - leg), sy * (d / 2 - leg), height / 2], [leg, leg, height], "legs")
+            for sx in (-1, 1) for sy in (-1, 1)]
+
+
 @TEMPLATES.register("box")
 def box(size, opts):
     w, d, h = _size(size)
@@ -90,12 +96,7 @@ def table(size, opts):
     w, d, h = _size(size)
     t = opts.get("top_thickness", 0.04)
     leg = opts.get("leg", 0.05)
-    parts = [box_part([0, 0, h - t / 2], [w, d, t], "top")]
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            parts.append(box_part([sx * (w / 2 - leg), sy * (d / 2 - leg), (h - t) / 2],
-                                  [leg, leg, h - t], "legs"))
-    return parts
+    return [box_part([0, 0, h - t / 2], [w, d, t], "top"), *_four_legs(w, d, leg, h - t)]
 
 
 @TEMPLATES.register("chair")
@@ -105,11 +106,7 @@ def chair(size, opts):
     t, leg = 0.04, 0.035
     parts = [box_part([0, 0, seat_h - t / 2], [w, d, t], "seat"),
              box_part([0, d / 2 - t / 2, (seat_h + h) / 2], [w, t, h - seat_h], "back")]
-    for sx in (-1, 1):
-        for sy in (-1, 1):
-            parts.append(box_part([sx * (w / 2 - leg), sy * (d / 2 - leg), (seat_h - t) / 2],
-                                  [leg, leg, seat_h - t], "legs"))
-    return parts
+    return parts + _four_legs(w, d, leg, seat_h - t)
 
 
 @TEMPLATES.register("shelf")

@@ -15,6 +15,14 @@ TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "-
         "--lr", "1e-3", "--epochs", "1", "--max-train-frames", "24", "--max-val-frames", "8", "--no-progress"]
 
 
+def test_condition_list_splits_on_sensor_names():
+    from fusionloc.study import split_conditions
+
+    assert split_conditions("ideal, kinect_v1@1:shadows=off,grazing=off,near,blur11,stereo") == [
+        "ideal", "kinect_v1@1:shadows=off,grazing=off,near", "blur11", "stereo"]
+    assert parse_condition("kinect_v1@1:shadows=off,grazing=off,near").near_mode
+
+
 def test_condition_grammar():
     c = parse_condition("kinect_v1@2:shadows=off,grazing=off")
     assert (c.sensor, c.noise_scale, c.off) == ("kinect_v1", 2.0, ["shadows", "grazing"])
