@@ -166,19 +166,15 @@ def decode_depth_mm(depth_png: np.ndarray, scale: float = DEPTH_SCALE) -> np.nda
 
 
 def encode_png(image: np.ndarray, rgb: bool) -> bytes:
-    """PNG bytes of an HxWx3 uint8 RGB image (rgb=True) or an HxW uint16/uint8 image."""
-    import cv2
+    """PNG bytes of an HxWx3 uint8 RGB image (rgb=True) or an HxW uint16/uint8 image.
 
-    img = np.ascontiguousarray(image[..., ::-1]) if rgb else image
-    # zlib level 1 with the SUB filter: about half the time of OpenCV's adaptive filtering for
-    # files a few percent larger (benchmarks/render.py measures the whole write path)
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
-    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
-    ok, buf = cv2.imencode(".png", img, params)
-    if not ok:
-        raise OSError("PNG encoding failed")
-    return buf.tobytes()
+    simloc.png writes the file (ISA-L deflate, SUB-filtered rows): about 3.5x faster than
+    OpenCV's libpng writer at level 1 for files of the same size (benchmarks/sensors.py)."""
+    from simloc import png
+
+    if rgb != (np.ndim(image) == 3):
+        raise ValueError(f"encode_png(rgb={rgb}) given a {np.shape(image)} image")
+    return png.encode(image)
 
 
 def write_color_png(path: str | os.PathLike, rgb: np.ndarray) -> None:
