@@ -1,6 +1,9 @@
 """Time farthest point sampling and one PointNet++ set abstraction forward pass at
 B = 64, N = 1024 on the CPU: the vectorised fusionloc versions against plain ones
-(per-cloud Python loops for FPS and ball query, grouping before the first layer).
+(per-cloud Python loops for FPS and ball query, grouping before the first layer); then the
+point encoder's training step (forward + backward) at B = 16 with fusionloc's FPS on a
+shared distance matrix and fused BatchNorm-ReLU-max-pool, against the same code with FPS
+recomputing distances and the three modules run one after the other.
 
     .venv/bin/python benchmarks/pointnet.py [--batch 64] [--points 1024] [--repeat 3]
 """
@@ -19,7 +22,16 @@ import time
 import numpy as np
 import torch
 
-from fusionloc.pointnet2 import SetAbstraction, ball_query, farthest_point_sample, index_points
+from fusionloc import pointnet2
+from fusionloc.pointnet2 import (
+    PointEncoder,
+    PointNetConfig,
+    SetAbstraction,
+    ball_query,
+    farthest_point_sample,
+    index_points,
+    pairwise_sq_dist,
+)
 
 
 def fps_plain(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
@@ -60,6 +72,40 @@ def sa_plain(sa: SetAbstraction, xyz: torch.Tensor) -> torch.Tensor:
     return sa.rest(h).reshape(*gidx.shape, -1).amax(2)
 
 
+def mlp_max_plain(layers, rows, k):
+    """The modules one after the other, then max over each group of k rows."""
+    for layer in layers:
+        rows = layer(rows)
+    return rows.reshape(-1, k, rows.shape[1]).amax(1)
+
+
+def encoder_steps(cfg: PointNetConfig, B: int, N: int, repeat: int) -> dict[str, float]:
+    """Median seconds of a PointEncoder training step (forward + backward), fused and plain,
+    measured alternately so that both see the same machine load."""
+    torch.manual_seed(0)
+    pts = torch.rand(B, N, 3) * torch.tensor([3.0, 2.0, 4.0])
+    enc = PointEncoder(cfg).train()
+    fused = (pointnet2.mlp_max, pointnet2.pairwise_sq_dist)
+    plain = (mlp_max_plain, lambda xyz: None)
+
+    def step(impl):
+        pointnet2.mlp_max, pointnet2.pairwise_sq_dist = impl
+        try:
+            enc.zero_grad()
+            enc(pts).square().mean().backward()
+        finally:
+            pointnet2.mlp_max, pointnet2.pairwise_sq_dist = fused
+
+    times = {"fused": [], "plain": []}
+    step(fused), step(plain)
+    for _ in range(repeat):
+        for name, impl in (("fused", fused), ("plain", plain)):
+            t = time.perf_counter()
+            step(impl)
+            times[name].append(time.perf_counter() - t)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
 def timeit(fn, repeat: int) -> float:
     fn()
     ts = []
@@ -85,13 +131,15 @@ def main() -> None:
     rows = []
     with torch.no_grad():
         t_fps = timeit(lambda: farthest_point_sample(xyz, 512), a.repeat)
+        t_fps_d2 = timeit(lambda: farthest_point_sample(xyz, 512, d2=pairwise_sq_dist(xyz)), a.repeat)
         c = index_points(xyz, farthest_point_sample(xyz, 512))
         t_bq = timeit(lambda: ball_query(xyz, c, 0.2, 32), a.repeat)
         t_sa = timeit(lambda: sa(xyz), a.repeat)
-        rows += [("FPS 1024 -> 512", t_fps), ("ball query 512 x 32", t_bq), ("SA forward", t_sa)]
+        rows += [("FPS 1024 -> 512", t_fps), ("ball query 512 x 32", t_bq), ("SA forward", t_sa),
+                 ("FPS 1024 -> 512 on the distance matrix (included)", t_fps_d2)]
         if not a.skip_plain:
             r = max(1, a.repeat // 3)
-            rows += [("FPS plain loop", timeit(lambda: fps_plain(xyz, 512), r)),
+            rows[3:3] = [("FPS plain loop", timeit(lambda: fps_plain(xyz, 512), r)),
                      ("ball query plain loop", timeit(lambda: ball_query_plain(xyz, c, 0.2, 32), r)),
                      ("SA forward plain", timeit(lambda: sa_plain(sa, xyz), r))]
     print("| operation | ms (median) |\n|---|---|")
@@ -100,6 +148,13 @@ def main() -> None:
     if not a.skip_plain:
         for k in range(3):
             print(f"speed-up {rows[k][0]}: {rows[k + 3][1] / rows[k][1]:.1f}x")
+        print(f"speed-up FPS on the distance matrix over FPS: {t_fps / t_fps_d2:.1f}x")
+
+    print("\n| point encoder training step, B = 16 | plain ms | fusionloc ms | speed-up |\n|---|---|---|---|")
+    for title, cfg, n in [("SSG, 1024 points (paper)", PointNetConfig(), 1024),
+                          ("small, 512 points (CPU-friendly)", PointNetConfig.small(), 512)]:
+        t = encoder_steps(cfg, 16, n, a.repeat)
+        print(f"| {title} | {t['plain'] * 1000:.0f} | {t['fused'] * 1000:.0f} | {t['plain'] / t['fused']:.2f}x |")
 
 
 if __name__ == "__main__":

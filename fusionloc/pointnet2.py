@@ -11,13 +11,28 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+# Largest pairwise distance matrix (elements) that FPS and ball query share; above it (large
+# batches of large clouds) FPS falls back to recomputing distances to each new centre.
+PAIRWISE_LIMIT = 1 << 26  # 256 MB of float32
 
-def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | None = None
-                          ) -> torch.Tensor:
+
+def pairwise_sq_dist(xyz: torch.Tensor) -> torch.Tensor | None:
+    """(B, N, N) squared distances between the points of each cloud, or None when that matrix
+    would exceed PAIRWISE_LIMIT elements."""
+    B, N, _ = xyz.shape
+    if B * N * N > PAIRWISE_LIMIT:
+        return None
+    return torch.cdist(xyz, xyz).square_()
+
+
+def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | None = None,
+                          d2: torch.Tensor | None = None) -> torch.Tensor:
     """xyz (B, N, 3) -> indices (B, npoint) int64 of farthest point sampling.
 
     start: (B,) first indices (default 0, deterministic). Each step keeps, per cloud, the
-    squared distance of every point to the chosen set and takes its argmax.
+    squared distance of every point to the chosen set and takes its argmax. d2: the clouds'
+    pairwise squared distances (pairwise_sq_dist); with it each step is a row lookup instead
+    of a distance computation (about 4x faster on the CPU for 1024 points).
     """
     if xyz.ndim != 3 or xyz.shape[-1] != 3:
         raise ValueError(f"expected xyz of shape (B, N, 3), got {tuple(xyz.shape)}")
@@ -29,10 +44,13 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | 
     cur = (torch.zeros(B, dtype=torch.long, device=xyz.device) if start is None
            else start.to(xyz.device).long())
     ar = torch.arange(B, device=xyz.device)
+    rows = None if d2 is None else d2.reshape(B * N, N)
     for i in range(npoint):
         idx[:, i] = cur
-        c = xyz[ar, cur].unsqueeze(1)  # (B, 1, 3)
-        dist = torch.minimum(dist, ((xyz - c) ** 2).sum(-1))
+        if rows is not None:
+            torch.minimum(dist, rows.index_select(0, cur + ar * N), out=dist)
+        else:
+            dist = torch.minimum(dist, ((xyz - xyz[ar, cur].unsqueeze(1)) ** 2).sum(-1))
         cur = dist.argmax(-1)
     return idx
 
@@ -45,15 +63,17 @@ def index_points(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return out.reshape(*idx.shape, points.shape[-1])
 
 
-def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample: int
-               ) -> torch.Tensor:
+def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample: int,
+               d2: torch.Tensor | None = None) -> torch.Tensor:
     """For each centre, the first `nsample` point indices (in index order) within `radius`,
     padded with the first one found (the centre itself when it is one of the points, as
     after FPS). xyz (B, N, 3), centers (B, S, 3) -> (B, S, nsample) int64. A centre with no
-    neighbour at all gets its nearest point.
+    neighbour at all gets its nearest point. d2: (B, S, N) squared centre-point distances,
+    when the caller has them already.
     """
     B, N, _ = xyz.shape
-    d2 = torch.cdist(centers, xyz).square_()  # (B, S, N)
+    if d2 is None:
+        d2 = torch.cdist(centers, xyz).square_()  # (B, S, N)
     inside = d2 <= radius * radius
     # Key: index for points inside, index + N outside; the nsample smallest keys are the
     # first nsample inside points in index order (topk is O(N log k), no full sort).
@@ -67,6 +87,97 @@ def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample:
     if k < nsample:
         sel = torch.cat([sel, first.expand(-1, -1, nsample - k)], dim=-1)
     return sel
+
+
+class _BatchNormReLUMax(torch.autograd.Function):
+    """Forward and backward of max-pool(ReLU(BatchNorm(z))) over groups of k rows, written out
+    (see bn_relu_max). The backward is one pass over z for the statistics' share of the
+    gradient plus a scatter of the pooled gradient onto the rows that held each maximum."""
+
+    @staticmethod
+    def forward(ctx, z, weight, bias, mean, var, batch_stats: bool, eps: float, k: int):
+        M, C = z.shape
+        if batch_stats:
+            mean = z.sum(0) / M
+            var = torch.zeros_like(mean)
+            for chunk in z.split(8192):  # two-pass variance, a cache-sized temporary at a time
+                var += torch.sub(chunk, mean).square_().sum(0)
+            var /= M
+        rstd = torch.rsqrt(var + eps)
+        scale = rstd if weight is None else weight * rstd
+        shift = -mean * scale if bias is None else bias - mean * scale
+        groups = z.view(M // k, k, C)
+        pooled, where = groups.max(1)
+        negative = scale < 0
+        if bool(negative.any()):  # a falling affine map: its maximum sits at the minimum of z
+            low, at = groups.min(1)
+            pooled, where = torch.where(negative, low, pooled), torch.where(negative, at, where)
+        out = torch.relu(pooled * scale + shift)
+        ctx.save_for_backward(z, pooled, where, mean, rstd, scale, out)
+        ctx.batch_stats, ctx.k = batch_stats, k
+        ctx.has_weight, ctx.has_bias = weight is not None, bias is not None
+        return out, mean, var
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out, _grad_mean, _grad_var):
+        z, pooled, where, mean, rstd, scale, out = ctx.saved_tensors
+        M, C = z.shape
+        u = grad_out * (out > 0)
+        grad_pooled = u * scale
+        centred = (pooled - mean) * rstd
+        grad_weight = (u * centred).sum(0) if ctx.has_weight else None
+        grad_bias = u.sum(0) if ctx.has_bias else None
+        if ctx.batch_stats:
+            # mean and var are functions of every row: d mean / d z = 1/M, d var / d z = 2 (z - mean)/M
+            d_mean = -grad_pooled.sum(0)
+            d_var = -0.5 * rstd * (grad_pooled * centred).sum(0)
+            a = (2.0 / M) * d_var
+            grad_z = torch.addcmul((d_mean / M - a * mean).expand(M, C), z, a)
+        else:
+            grad_z = torch.zeros_like(z)
+        grad_z.view(M // ctx.k, ctx.k, C).scatter_add_(1, where.unsqueeze(1), grad_pooled.unsqueeze(1))
+        return grad_z, grad_weight, grad_bias, None, None, None, None, None
+
+
+def bn_relu_max(z: torch.Tensor, bn: nn.BatchNorm1d, k: int) -> torch.Tensor:
+    """max-pool(ReLU(bn(z))) over groups of k consecutive rows: z (M, C) -> (M / k, C), with the
+    values, parameter gradients and running-statistics update of the three modules in a row.
+
+    BatchNorm is, per channel, an affine map with scale gamma / sigma, and ReLU does not
+    decrease, so the maximum over a group is ReLU(BN(.)) of the group's maximum of z (of its
+    minimum where the scale is negative). The batch statistics still see every row, but the
+    normalised (M, C) tensor, its ReLU and the max-pool's dense gradient are never formed. On
+    the CPU these memory-bound passes over a set abstraction's largest tensor cost more than
+    its matrix products (benchmarks/pointnet.py). Where max-pooling ties between identical
+    rows (a ball query pads with repeats), the gradient goes to one of them instead of being
+    split; the weights' gradients are the same.
+    """
+    M, C = z.shape
+    if M % k:
+        raise ValueError(f"bn_relu_max: {M} rows do not split into groups of {k}")
+    batch_stats = bn.training or bn.running_mean is None
+    mean = var = torch.empty(0, device=z.device)
+    if not batch_stats:
+        mean, var = bn.running_mean, bn.running_var
+    out, mean, var = _BatchNormReLUMax.apply(z, bn.weight, bn.bias, mean, var, batch_stats, bn.eps, k)
+    if bn.training and bn.track_running_stats:
+        with torch.no_grad():  # as nn.BatchNorm1d updates them
+            bn.num_batches_tracked.add_(1)
+            f = 1.0 / float(bn.num_batches_tracked) if bn.momentum is None else bn.momentum
+            bn.running_mean.mul_(1 - f).add_(mean, alpha=f)
+            bn.running_var.mul_(1 - f).add_(var * (M / max(M - 1, 1)), alpha=f)
+    return out
+
+
+def mlp_max(layers, rows: torch.Tensor, k: int) -> torch.Tensor:
+    """Run `layers` (ending in BatchNorm1d, ReLU) on rows (M, C) and max-pool groups of k rows."""
+    layers = list(layers)
+    if not (isinstance(layers[-2], nn.BatchNorm1d) and isinstance(layers[-1], nn.ReLU)):
+        raise TypeError("mlp_max needs layers that end in BatchNorm1d, ReLU")
+    for layer in layers[:-2]:
+        rows = layer(rows)
+    return bn_relu_max(rows, layers[-2], k)
 
 
 def _mlp(channels: list[int]) -> nn.Sequential:
@@ -101,16 +212,18 @@ class SetAbstraction(nn.Module):
         B = xyz.shape[0]
         with torch.no_grad():
             xyz_d = xyz.detach().float()
-            cidx = farthest_point_sample(xyz_d, min(self.npoint, xyz.shape[1]))
+            d2 = pairwise_sq_dist(xyz_d)
+            cidx = farthest_point_sample(xyz_d, min(self.npoint, xyz.shape[1]), d2=d2)
             centers_d = index_points(xyz_d, cidx)
-            gidx = ball_query(xyz_d, centers_d, self.radius, self.nsample)
+            rows = None if d2 is None else index_points(d2, cidx)  # (B, S, N)
+            gidx = ball_query(xyz_d, centers_d, self.radius, self.nsample, d2=rows)
         centers = index_points(xyz, cidx)  # (B, S, 3)
         per_point = xyz if feats is None else torch.cat([xyz, feats], dim=-1)
         h = index_points(self.first(per_point), gidx)  # (B, S, K, C1)
         h = h - (centers @ self.first.weight[:, :3].T).unsqueeze(2)
         S, K, C1 = h.shape[1:]
-        h = self.rest(self.first_post(h.reshape(-1, C1)))
-        return centers, h.reshape(B, S, K, -1).amax(dim=2)
+        h = mlp_max([*self.first_post, *self.rest], h.reshape(-1, C1), K)
+        return centers, h.reshape(B, S, -1)
 
 
 @dataclass
@@ -160,4 +273,4 @@ class PointEncoder(nn.Module):
             xyz, feats = sa(xyz, feats)
         x = xyz if feats is None else torch.cat([xyz, feats], dim=-1)
         B, S, C = x.shape
-        return self.global_mlp(x.reshape(B * S, C)).reshape(B, S, -1).amax(dim=1)
+        return mlp_max(self.global_mlp, x.reshape(B * S, C), S).reshape(B, -1)

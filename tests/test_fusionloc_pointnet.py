@@ -6,14 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
+from fusionloc import pointnet2
 from fusionloc.pointnet2 import (
     PointEncoder,
     PointNetConfig,
     SetAbstraction,
     ball_query,
+    bn_relu_max,
     farthest_point_sample,
     index_points,
+    pairwise_sq_dist,
 )
 
 
@@ -43,6 +47,19 @@ def test_fps_matches_reference():
     assert fast.shape == (3, 20) and len(set(fast[0].tolist())) == 20
     with pytest.raises(ValueError, match=r"npoint must be in \[1, 200\]"):
         farthest_point_sample(xyz, 201)
+
+
+def test_fps_on_the_distance_matrix_picks_the_same_points(monkeypatch):
+    g = torch.Generator().manual_seed(4)
+    xyz = torch.rand(4, 300, 3, generator=g, dtype=torch.float64)
+    start = torch.tensor([0, 7, 299, 150])
+    d2 = pairwise_sq_dist(xyz)
+    assert d2.shape == (4, 300, 300)
+    torch.testing.assert_close(d2[2, 5, 9], ((xyz[2, 5] - xyz[2, 9]) ** 2).sum())
+    assert torch.equal(farthest_point_sample(xyz, 64, start=start, d2=d2),
+                       farthest_point_sample(xyz, 64, start=start))
+    monkeypatch.setattr(pointnet2, "PAIRWISE_LIMIT", 4 * 300 * 300 - 1)
+    assert pairwise_sq_dist(xyz) is None  # too large: FPS falls back to per-step distances
 
 
 def test_ball_query_matches_reference():
@@ -94,3 +111,66 @@ def test_paper_config_shapes():
     enc = PointEncoder(PointNetConfig()).eval()
     with torch.no_grad():
         assert enc(torch.rand(1, 1024, 3) * 3).shape == (1, 1024)
+
+
+@pytest.mark.parametrize("training", [True, False])
+def test_fused_bn_relu_max_equals_the_three_modules(training):
+    G, k, C = 6, 5, 4
+    g = torch.Generator().manual_seed(2)
+    z = torch.randn(G * k, C, generator=g, dtype=torch.float64) * 2 + 1
+    z[5:10] = z[5]  # one group of identical rows, as ball-query padding makes
+    bns = [nn.BatchNorm1d(C).double() for _ in range(2)]
+    for bn in bns:
+        with torch.no_grad():  # one falling channel (negative gamma), one below zero after BN
+            bn.weight.copy_(torch.tensor([1.5, -0.7, 0.3, 2.0]))
+            bn.bias.copy_(torch.tensor([0.1, 0.2, -0.3, -5.0]))
+            bn.running_mean.fill_(0.5)
+            bn.running_var.fill_(2.0)
+        bn.train(training)
+    z_ref, z_fused = z.clone().requires_grad_(), z.clone().requires_grad_()
+    ref = torch.relu(bns[0](z_ref)).view(G, k, C).amax(1)
+    out = bn_relu_max(z_fused, bns[1], k)
+    torch.testing.assert_close(out, ref)
+    grad = torch.randn(G, C, generator=g, dtype=torch.float64)
+    ref.backward(grad)
+    out.backward(grad)
+    for name in ("weight", "bias"):
+        torch.testing.assert_close(getattr(bns[1], name).grad, getattr(bns[0], name).grad)
+    for name in ("running_mean", "running_var", "num_batches_tracked"):
+        torch.testing.assert_close(getattr(bns[1], name), getattr(bns[0], name))
+    # rows' gradients agree, except that a tie between identical rows goes to one of them
+    keep = torch.ones(G * k, dtype=torch.bool)
+    keep[5:10] = False
+    torch.testing.assert_close(z_fused.grad[keep], z_ref.grad[keep])
+    torch.testing.assert_close(z_fused.grad[5:10].sum(0), z_ref.grad[5:10].sum(0))
+    with pytest.raises(ValueError, match="do not split into groups of 7"):
+        bn_relu_max(z, bns[1], 7)
+
+
+def test_encoder_training_step_equals_the_plain_modules(monkeypatch):
+    """A whole PointEncoder step with the fused pooling and FPS on the distance matrix: the
+    same output, parameter gradients and running statistics as modules run one by one."""
+
+    def mlp_max_plain(layers, rows, k):
+        for layer in layers:
+            rows = layer(rows)
+        return rows.reshape(-1, k, rows.shape[1]).amax(1)
+
+    torch.manual_seed(0)
+    cfg = PointNetConfig(sa=[[32, 0.3, 8, [16, 24]], [8, 0.6, 8, [24, 32]]], global_mlp=[32, 48])
+    fused = PointEncoder(cfg).double().train()
+    plain = PointEncoder(cfg).double().train()
+    plain.load_state_dict(fused.state_dict())
+    pts = torch.rand(3, 128, 3, dtype=torch.float64) * 3
+    y_fused = fused(pts)
+    monkeypatch.setattr(pointnet2, "mlp_max", mlp_max_plain)
+    monkeypatch.setattr(pointnet2, "pairwise_sq_dist", lambda xyz: None)
+    y_plain = plain(pts)
+    torch.testing.assert_close(y_fused, y_plain)
+    w = torch.randn_like(y_plain)
+    (y_fused * w).sum().backward()
+    (y_plain * w).sum().backward()
+    for (name, p_f), p_p in zip(fused.named_parameters(), plain.parameters()):
+        torch.testing.assert_close(p_f.grad, p_p.grad, msg=name)
+    for (name, b_f), b_p in zip(fused.named_buffers(), plain.buffers()):
+        torch.testing.assert_close(b_f, b_p, msg=name)
