@@ -16,13 +16,20 @@ from torch import nn
 PAIRWISE_LIMIT = 1 << 26  # 256 MB of float32
 
 
+def sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, S, 3), (B, N, 3) -> (B, S, N) squared distances, |a|^2 + |b|^2 - 2 a.b clamped at 0
+    (what torch.cdist computes for clouds this size, without its square root)."""
+    base = (a * a).sum(-1, keepdim=True) + (b * b).sum(-1).unsqueeze(1)
+    return torch.baddbmm(base, a, b.transpose(1, 2), alpha=-2).clamp_min_(0)
+
+
 def pairwise_sq_dist(xyz: torch.Tensor) -> torch.Tensor | None:
     """(B, N, N) squared distances between the points of each cloud, or None when that matrix
     would exceed PAIRWISE_LIMIT elements."""
     B, N, _ = xyz.shape
     if B * N * N > PAIRWISE_LIMIT:
         return None
-    return torch.cdist(xyz, xyz).square_()
+    return sq_dist(xyz, xyz)
 
 
 def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | None = None,
@@ -73,7 +80,7 @@ def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample:
     """
     B, N, _ = xyz.shape
     if d2 is None:
-        d2 = torch.cdist(centers, xyz).square_()  # (B, S, N)
+        d2 = sq_dist(centers, xyz)  # (B, S, N)
     inside = d2 <= radius * radius
     # Key: index for points inside, index + N outside; the nsample smallest keys are the
     # first nsample inside points in index order (topk is O(N log k), no full sort).
@@ -82,7 +89,8 @@ def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample:
     k = min(nsample, N)
     sel = key.topk(k, dim=-1, largest=False, sorted=True).values  # (B, S, k)
     first = sel[..., :1]
-    first = torch.where(first >= N, d2.argmin(-1, keepdim=True), first)
+    if bool((first >= N).any()):  # never after FPS, where each centre is one of the points
+        first = torch.where(first >= N, d2.argmin(-1, keepdim=True), first)
     sel = torch.where(sel >= N, first, sel)
     if k < nsample:
         sel = torch.cat([sel, first.expand(-1, -1, nsample - k)], dim=-1)
