@@ -164,6 +164,8 @@ def bn_relu_max(z: torch.Tensor, bn: nn.BatchNorm1d, k: int) -> torch.Tensor:
     M, C = z.shape
     if M % k:
         raise ValueError(f"bn_relu_max: {M} rows do not split into groups of {k}")
+    if z.dtype in (torch.float16, torch.bfloat16):
+        z = z.float()  # under autocast: statistics in float32, as BatchNorm keeps them
     batch_stats = bn.training or bn.running_mean is None
     mean = var = torch.empty(0, device=z.device)
     if not batch_stats:

@@ -174,3 +174,16 @@ def test_encoder_training_step_equals_the_plain_modules(monkeypatch):
         torch.testing.assert_close(p_f.grad, p_p.grad, msg=name)
     for (name, b_f), b_p in zip(fused.named_buffers(), plain.buffers()):
         torch.testing.assert_close(b_f, b_p, msg=name)
+
+
+def test_fused_pooling_under_autocast_keeps_float32_statistics():
+    torch.manual_seed(0)
+    bn = nn.BatchNorm1d(8).train()
+    z = (torch.randn(64, 8) * 3).requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = bn_relu_max(z.bfloat16(), bn, 4)
+    out.sum().backward()
+    assert out.dtype == torch.float32 and z.grad.dtype == torch.float32
+    assert bn.running_mean.dtype == torch.float32
+    ref = torch.relu(nn.functional.batch_norm(z.detach().bfloat16().float(), None, None, training=True))
+    torch.testing.assert_close(out.detach(), ref.view(16, 4, 8).amax(1))
