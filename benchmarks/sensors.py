@@ -71,6 +71,19 @@ def per_frame(repeats: int) -> list[tuple[str, float]]:
         ("kinect_v1 colour with jpeg_quality 90",
          lambda: get_sensor("kinect_v1", jpeg_quality=90).color(rgb, ctx, np.random.default_rng(0))),
     ]
+    from simloc.sevenscenes import encode_depth_mm, encode_png
+
+    noisy_mm = encode_depth_mm(kinect.depth(depth, ctx, np.random.default_rng(0)))
+    cv_params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+    rows += [
+        ("PNG encode, kinect_v1 depth (uint16): OpenCV libpng, zlib level 1, SUB filter",
+         lambda: cv2.imencode(".png", noisy_mm, cv_params)),
+        ("PNG encode, kinect_v1 depth (uint16): simloc.png (ISA-L level 1, SUB filter)",
+         lambda: encode_png(noisy_mm, rgb=False)),
+        ("PNG encode, colour (uint8 RGB): OpenCV libpng, zlib level 1, SUB filter",
+         lambda: cv2.imencode(".png", rgb, cv_params)),
+        ("PNG encode, colour (uint8 RGB): simloc.png", lambda: encode_png(rgb, rgb=True)),
+    ]
     out = []
     for name, fn in rows:
         wall, cpu = median_ms(fn, repeats)
