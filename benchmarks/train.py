@@ -2,7 +2,10 @@
 for each model at 224 px (paper) and at a CPU-friendly size, the data loader's own
 samples/s, FusionLoc's step time relative to ResNet34 alone, and predict latency at batch 1.
 
-    .venv/bin/python benchmarks/train.py [--data SCENE] [--batch 16] [--steps 3] [--quick]
+    .venv/bin/python benchmarks/train.py [--data SCENE] [--batch 16] [--steps 5] [--quick]
+
+Step times are medians over --steps steps; FusionLoc's ratio to its ResNet alone is the median
+over --steps pairs of steps run back to back.
 
 Without --data a small box-room scene with analytic depth is written to a temporary folder
 (640x480 frames, so decoding costs what it costs on 7-Scenes).
@@ -45,10 +48,8 @@ def fake_batch(B, S, N):
             "points": torch.rand(B, N, 3) * torch.tensor([3.0, 2.0, 4.0])}
 
 
-def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool = False
-              ) -> tuple[float, float]:
-    """(samples/s wall clock, CPU seconds per sample summed over threads). The CPU time is
-    the steadier figure on a shared machine (with passive OpenMP waiting)."""
+def make_step(model: torch.nn.Module, batch: dict, trunk_only: bool = False):
+    """A closure running one training step (forward, backward, Adam) of `model` on `batch`."""
     crit = MapNetLoss()
     opt = torch.optim.Adam(list(model.parameters()) + list(crit.parameters()), lr=1e-4)
     model.train()
@@ -62,12 +63,38 @@ def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool 
         loss.backward()
         opt.step()
 
-    one()
+    one()  # warm-up
+    return one
+
+
+def timed(fn) -> tuple[float, float]:
+    """(wall seconds, CPU seconds summed over threads) of one call. The CPU time is the
+    steadier figure on a shared machine (with passive OpenMP waiting)."""
     t, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t, time.process_time() - c
+
+
+def step_rate(model: torch.nn.Module, batch: dict, steps: int, trunk_only: bool = False
+              ) -> tuple[float, float]:
+    """(samples/s wall clock, CPU seconds per sample), from the median of `steps` steps."""
+    one = make_step(model, batch, trunk_only)
+    B = next(iter(batch.values())).shape[0]
+    wall, cpu = np.median(np.array([timed(one) for _ in range(steps)]), axis=0)
+    return B / wall, cpu / B
+
+
+def paired_ratio(a: torch.nn.Module, b: torch.nn.Module, batch: dict, steps: int
+                 ) -> tuple[float, float]:
+    """Median over `steps` of (step time of model a) / (step time of b alone, trunk only),
+    the two steps run back to back each time so that both see the same machine load.
+    Returns (wall-clock ratio, CPU-time ratio)."""
+    step_a, step_b = make_step(a, batch), make_step(b, batch, trunk_only=True)
+    ratios = []
     for _ in range(steps):
-        one()
-    wall, cpu = time.perf_counter() - t, time.process_time() - c
-    return B * steps / wall, cpu / (B * steps)
+        (wa, ca), (wb, cb) = timed(step_a), timed(step_b)
+        ratios.append((wa / wb, ca / cb))
+    return tuple(float(x) for x in np.median(np.array(ratios), axis=0))
 
 
 def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) -> float:
@@ -105,7 +132,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", default=None)
     ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--steps", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="CPU-friendly size only")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
@@ -128,10 +155,9 @@ def main() -> None:
         rates["trunk"] = step_rate(trunk, batch, a.steps, trunk_only=True)
         print(f"| {cfg.backbone} alone (no head) | {rates['trunk'][0]:.1f} | "
               f"{rates['trunk'][1] * 1000:.0f} |")
-        r_wall = rates["trunk"][0] / rates["fusionloc"][0]
-        r_cpu = rates["fusionloc"][1] / rates["trunk"][1]
-        print(f"\nFusionLoc step time / {cfg.backbone} alone: {r_wall:.2f}x wall clock, "
-              f"{r_cpu:.2f}x CPU time (+{(r_cpu - 1) * 100:.0f} %)")
+        r_wall, r_cpu = paired_ratio(build_model("fusionloc", cfg), trunk, batch, a.steps)
+        print(f"\nFusionLoc step time / {cfg.backbone} alone (median of {a.steps} back-to-back pairs): "
+              f"{r_wall:.2f}x wall clock, {r_cpu:.2f}x CPU time (+{(r_cpu - 1) * 100:.0f} %)")
         m = build_model("fusionloc", cfg).eval()
         one = fake_batch(1, S, N)
         with torch.no_grad():
