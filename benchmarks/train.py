@@ -97,6 +97,18 @@ def paired_ratio(a: torch.nn.Module, b: torch.nn.Module, batch: dict, steps: int
     return tuple(float(x) for x in np.median(np.array(ratios), axis=0))
 
 
+def step_flops(model: torch.nn.Module, batch: dict, trunk_only: bool = False) -> float:
+    """Floating-point operations (matrix products and convolutions, as torch's FlopCounterMode
+    counts them) of one forward + backward pass."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model.train()
+    with FlopCounterMode(display=False) as counter:
+        y = model(batch["image"]) if trunk_only else model(batch)
+        y.square().mean().backward()
+    return float(counter.get_total_flops())
+
+
 def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) -> float:
     """Seconds per `Predictor.predict` call on a 640x480 box-room frame read from PNG files."""
     from fusionloc.checkpoint import save_checkpoint
@@ -158,6 +170,11 @@ def main() -> None:
         r_wall, r_cpu = paired_ratio(build_model("fusionloc", cfg), trunk, batch, a.steps)
         print(f"\nFusionLoc step time / {cfg.backbone} alone (median of {a.steps} back-to-back pairs): "
               f"{r_wall:.2f}x wall clock, {r_cpu:.2f}x CPU time (+{(r_cpu - 1) * 100:.0f} %)")
+        f_fl = step_flops(build_model("fusionloc", cfg), batch)
+        f_trunk = step_flops(trunk, batch, trunk_only=True)
+        print(f"FLOPs of forward + backward (matmul, conv): FusionLoc {f_fl / 1e9:.1f} G, "
+              f"{cfg.backbone} alone {f_trunk / 1e9:.1f} G, ratio {f_fl / f_trunk:.2f}x (the step-time "
+              "ratio if every FLOP ran equally fast and nothing else cost time)")
         m = build_model("fusionloc", cfg).eval()
         one = fake_batch(1, S, N)
         with torch.no_grad():
