@@ -22,6 +22,8 @@ def _images():
         "uint8 grey": rng.integers(0, 256, (13, 7), dtype=np.uint8),
         "uint8 rgb": rng.integers(0, 256, (9, 11, 3), dtype=np.uint8),
         "one pixel": np.full((1, 1), 4660, np.uint16),
+        "strided view": rng.integers(0, 65536, (20, 30), dtype=np.uint16)[::2, ::3],
+        "BGR-flipped view": rng.integers(0, 256, (8, 6, 3), dtype=np.uint8)[..., ::-1],
     }
 
 
