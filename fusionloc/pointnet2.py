@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -19,8 +20,9 @@ PAIRWISE_LIMIT = 1 << 26  # 256 MB of float32
 def sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """(B, S, 3), (B, N, 3) -> (B, S, N) squared distances, |a|^2 + |b|^2 - 2 a.b clamped at 0
     (what torch.cdist computes for clouds this size, without its square root)."""
-    base = (a * a).sum(-1, keepdim=True) + (b * b).sum(-1).unsqueeze(1)
-    return torch.baddbmm(base, a, b.transpose(1, 2), alpha=-2).clamp_min_(0)
+    # a (B, S, 1) input: a full (B, S, N) one makes baddbmm several times slower on the CPU
+    aa, bb = (a * a).sum(-1, keepdim=True), (b * b).sum(-1).unsqueeze(1)
+    return torch.baddbmm(aa, a, b.transpose(1, 2), alpha=-2).add_(bb).clamp_min_(0)
 
 
 def pairwise_sq_dist(xyz: torch.Tensor) -> torch.Tensor | None:
@@ -39,27 +41,53 @@ def farthest_point_sample(xyz: torch.Tensor, npoint: int, start: torch.Tensor | 
     start: (B,) first indices (default 0, deterministic). Each step keeps, per cloud, the
     squared distance of every point to the chosen set and takes its argmax. d2: the clouds'
     pairwise squared distances (pairwise_sq_dist); with it each step is a row lookup instead
-    of a distance computation (about 4x faster on the CPU for 1024 points).
+    of a distance computation, and on the CPU the loop runs in NumPy, whose calls cost a
+    fraction of torch's (benchmarks/pointnet.py: FPS 1024 -> 512 at B = 64 is 2.2x faster
+    with the matrix included).
     """
     if xyz.ndim != 3 or xyz.shape[-1] != 3:
         raise ValueError(f"expected xyz of shape (B, N, 3), got {tuple(xyz.shape)}")
     B, N, _ = xyz.shape
     if not 0 < npoint <= N:
         raise ValueError(f"npoint must be in [1, {N}], got {npoint}")
-    idx = torch.empty(B, npoint, dtype=torch.long, device=xyz.device)
-    dist = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
     cur = (torch.zeros(B, dtype=torch.long, device=xyz.device) if start is None
            else start.to(xyz.device).long())
-    ar = torch.arange(B, device=xyz.device)
+    if d2 is not None and d2.device.type == "cpu":
+        return _fps_rows_numpy(d2, npoint, cur)
+    return _fps_torch(xyz, npoint, cur, d2)
+
+
+def _fps_torch(xyz: torch.Tensor, npoint: int, cur: torch.Tensor, d2: torch.Tensor | None) -> torch.Tensor:
+    """The FPS loop in torch (any device), from the pairwise matrix when given."""
+    B, N, _ = xyz.shape
+    idx = torch.empty(B, npoint, dtype=torch.long, device=xyz.device)
+    dist = torch.full((B, N), float("inf"), dtype=xyz.dtype, device=xyz.device)
+    offset = torch.arange(B, device=xyz.device) * N
     rows = None if d2 is None else d2.reshape(B * N, N)
     for i in range(npoint):
         idx[:, i] = cur
         if rows is not None:
-            torch.minimum(dist, rows.index_select(0, cur + ar * N), out=dist)
+            torch.minimum(dist, rows.index_select(0, cur + offset), out=dist)
         else:
-            dist = torch.minimum(dist, ((xyz - xyz[ar, cur].unsqueeze(1)) ** 2).sum(-1))
+            dist = torch.minimum(dist, ((xyz - xyz.reshape(B * N, 3)[cur + offset].unsqueeze(1)) ** 2).sum(-1))
         cur = dist.argmax(-1)
     return idx
+
+
+def _fps_rows_numpy(d2: torch.Tensor, npoint: int, start: torch.Tensor) -> torch.Tensor:
+    """FPS on the CPU from the pairwise matrix with the loop in NumPy: the steps of _fps_torch,
+    at about a fifth of the per-call overhead (npoint rounds of three small operations)."""
+    B, N, _ = d2.shape
+    rows = d2.detach().contiguous().numpy().reshape(B * N, N)
+    offset = np.arange(B) * N
+    dist = np.full((B, N), np.inf, dtype=rows.dtype)
+    idx = np.empty((B, npoint), dtype=np.int64)
+    cur = start.numpy().astype(np.int64)
+    for i in range(npoint):
+        idx[:, i] = cur
+        np.minimum(dist, rows[cur + offset], out=dist)
+        cur = dist.argmax(1)
+    return torch.from_numpy(idx)
 
 
 def index_points(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

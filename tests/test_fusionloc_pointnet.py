@@ -56,8 +56,11 @@ def test_fps_on_the_distance_matrix_picks_the_same_points(monkeypatch):
     d2 = pairwise_sq_dist(xyz)
     assert d2.shape == (4, 300, 300)
     torch.testing.assert_close(d2[2, 5, 9], ((xyz[2, 5] - xyz[2, 9]) ** 2).sum())
-    assert torch.equal(farthest_point_sample(xyz, 64, start=start, d2=d2),
-                       farthest_point_sample(xyz, 64, start=start))
+    by_rows = farthest_point_sample(xyz, 64, start=start, d2=d2)  # NumPy loop on the CPU
+    assert torch.equal(by_rows, farthest_point_sample(xyz, 64, start=start))
+    assert torch.equal(by_rows, pointnet2._fps_torch(xyz, 64, start, d2))  # the loop CUDA runs
+    for b in range(2):
+        assert by_rows[b, :10].tolist() == fps_reference(xyz[b].numpy(), 10, int(start[b]))
     monkeypatch.setattr(pointnet2, "PAIRWISE_LIMIT", 4 * 300 * 300 - 1)
     assert pairwise_sq_dist(xyz) is None  # too large: FPS falls back to per-step distances
 
