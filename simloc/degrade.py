@@ -26,14 +26,13 @@ from simloc.sensors.kinect_v1 import DEGRADE_STREAM
 from simloc.sevenscenes import (
     atomic_write_bytes,
     atomic_write_json,
-    decode_depth_mm,
-    encode_depth_mm,
-    encode_png,
     frame_stem,
     read_camera_json,
+    read_depth_png,
     read_pose,
     sequence_dir_name,
     write_camera_json,
+    write_depth_png,
 )
 
 LINKED = ("color.png", "depth.ideal.png", "material.png")  # pose.txt goes last
@@ -71,36 +70,20 @@ def link_or_copy(src: Path, dst: Path) -> None:
         raise
 
 
-def read_png_gray(path: Path) -> np.ndarray:
-    """A greyscale PNG as stored (uint8 or uint16), through OpenCV."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise SimlocError(f"{path}: cannot decode the image (corrupt or not a PNG)")
-    return img
-
-
-def encode_depth_png(depth_m: np.ndarray) -> bytes:
-    """Depth PNG bytes in the dataset's format (uint16 mm, 65535 invalid), as simloc render writes them."""
-    return encode_png(encode_depth_mm(depth_m), rgb=False)
-
-
 def read_ideal_depth(path: Path) -> np.ndarray:
-    """depth.ideal.png as float32 metres, 0 where nothing was hit."""
+    """depth.ideal.png as float32 metres, 0 where nothing was hit (sevenscenes.read_depth_png)."""
     if not path.is_file():
         raise SimlocError(f"{path}: missing; degrade needs the ideal depth (depth.ideal.png)")
-    raw = read_png_gray(path)
-    if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise SimlocError(f"{path}: expected a single-channel 16-bit depth PNG, got {raw.ndim}-D {raw.dtype}")
-    return decode_depth_mm(raw)
+    return read_depth_png(path)
 
 
 def read_material(path: Path, shape) -> np.ndarray | None:
     if not path.is_file():
         return None
-    m = read_png_gray(path)
-    if m.shape != tuple(shape) or m.dtype != np.uint8:
+    import cv2
+
+    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if m is None or m.shape != tuple(shape) or m.dtype != np.uint8:
         raise SimlocError(f"{path}: cannot read the material mask as a {shape} uint8 image")
     return m
 
@@ -141,7 +124,7 @@ def degrade_frames(task: tuple[int, int, int]) -> int:
                            T_world_cam_prev=T_prev, fps=job.fps, seed=job.seed, sequence=seq,
                            frame_index=index)
         depth = sensor.depth(ideal, ctx, frame_rng(job.seed, seq, index, DEGRADE_STREAM))
-        atomic_write_bytes(ddir / f"{stem}.depth.png", encode_depth_png(depth))
+        write_depth_png(ddir / f"{stem}.depth.png", depth)
         for suffix in LINKED:
             src = sdir / f"{stem}.{suffix}"
             if src.is_file():
