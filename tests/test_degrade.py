@@ -174,6 +174,16 @@ def test_parse_sensor_spec():
         assert format_sensor_spec(*parse_sensor_spec(spec)) == spec
 
 
+def test_parse_sensor_params_reads_json_values():
+    from simloc.sensors.spec import parse_sensor_params
+
+    assert parse_sensor_params(["max_depth=3.5", "off=[\"shadows\"]", "near_mode=true", "name=plain text"]) == {
+        "max_depth": 3.5, "off": ["shadows"], "near_mode": True, "name": "plain text"}
+    for bad in ("x", "=1"):
+        with pytest.raises(ValueError, match="--sensor-param expects KEY=VALUE"):
+            parse_sensor_params([bad])
+
+
 def test_link_or_copy_falls_back_to_a_copy(tmp_path, monkeypatch):
     from simloc import degrade
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -36,16 +35,9 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from simloc.degrade import degrade_dataset
+    from simloc.sensors.spec import parse_sensor_params
 
-    params: dict = {}
-    for text in args.sensor_param:
-        key, eq, value = text.partition("=")
-        if not eq or not key:
-            raise ValueError(f"--sensor-param expects KEY=VALUE, got {text!r}")
-        try:
-            params[key] = json.loads(value)
-        except json.JSONDecodeError:
-            params[key] = value
+    params = parse_sensor_params(args.sensor_param)
     if args.noise_scale is not None:
         params["noise_scale"] = args.noise_scale
     if args.off:

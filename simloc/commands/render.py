@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
-
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.errors import SimlocError
 from simloc.render import RIGS, RenderConfig, render_dataset
 from simloc.sensors import sensor_names
+from simloc.sensors.spec import parse_sensor_params
 from simloc.sim7 import SIM7_NAME, render_sim7
 
 NAME = "render"
@@ -26,16 +25,6 @@ def _shard(text: str):
     except ValueError:
         raise SimlocError(f"--shard expects I/N such as 2/4, got {text!r}") from None
     return i, n
-
-
-def _param(text: str):
-    if "=" not in text:
-        raise SimlocError(f"--sensor-param expects KEY=VALUE, got {text!r}")
-    k, v = text.split("=", 1)
-    try:
-        return k, json.loads(v)
-    except json.JSONDecodeError:
-        return k, v
 
 
 def add_arguments(p):
@@ -81,7 +70,7 @@ def run(args) -> int:
         raise SimlocError("--trajectory-align needs --trajectory")
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
-        sensor_params=dict(_param(t) for t in args.sensor_param), seed=args.seed, sequences=args.sequences,
+        sensor_params=parse_sensor_params(args.sensor_param), seed=args.seed, sequences=args.sequences,
         test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,

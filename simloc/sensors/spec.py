@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 
 def parse_sensor_spec(spec: str) -> tuple[str, dict]:
     """Parse NAME[@NOISE_SCALE][:EFFECT=off,...][,near] into (name, params) for get_sensor.
@@ -42,3 +44,18 @@ def format_sensor_spec(name: str, params: dict) -> str:
     if items:
         out += ":" + ",".join(items)
     return out
+
+
+def parse_sensor_params(texts: list[str]) -> dict:
+    """`--sensor-param KEY=VALUE` arguments -> {key: value}, values read as JSON when they parse
+    ('2' -> 2, 'true' -> True, '[1, 2]' -> a list) and kept as text otherwise."""
+    params: dict = {}
+    for text in texts:
+        key, eq, value = text.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--sensor-param expects KEY=VALUE, got {text!r}")
+        try:
+            params[key] = json.loads(value)
+        except json.JSONDecodeError:
+            params[key] = value
+    return params
