@@ -284,15 +284,16 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             with torch.autocast("cuda", enabled=amp):
                 pred = ddp_model(x)
             loss = crit(pred.float(), x["target"])
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"loss became {loss.item()} at epoch {epoch + 1}")
+            loss_value = loss.item()  # one device sync per step
+            if not math.isfinite(loss_value):
+                raise FloatingPointError(f"loss became {loss_value} at epoch {epoch + 1}")
             scaler.scale(loss).backward()
             scaler.step(opt)
             scaler.update()
             n = x["target"].shape[0]
             seen += n
-            loss_sum += loss.item() * n
-            post = {"loss": f"{loss.item():.3f}"}
+            loss_sum += loss_value * n
+            post = {"loss": f"{loss_value:.3f}"}
             if best is not None:
                 post["val_med"] = (f"{last_val['median_translation_m']:.3f}m/"
                                    f"{last_val['median_rotation_deg']:.1f}deg")
