@@ -208,3 +208,14 @@ def test_cuda_without_gpu(scene, tmp_path, capsys):
     err = _err(capsys, ["train", "--data", str(scene), "--device", "cuda", "--out",
                         str(tmp_path / "c"), *TINY])
     assert "--device cuda was asked for but no CUDA GPU is available" in err
+
+
+def test_a_non_finite_loss_stops_training_with_a_clear_error(scene, tmp_path, monkeypatch):
+    from fusionloc.train import TrainConfig, train
+
+    monkeypatch.setattr("fusionloc.losses.MapNetLoss.forward", lambda self, pred, target: pred.sum() * float("nan"))
+    cfg = TrainConfig(data=str(scene), model="pointnet_pose", epochs=1, out=str(tmp_path / "nan"))
+    cfg.workers, cfg.progress = 0, False
+    cfg.model_config.pretrained = "none"
+    with pytest.raises(FloatingPointError, match="loss became nan at epoch 1"):
+        train(cfg)
