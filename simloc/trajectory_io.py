@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from simloc.errors import SimlocError
-from simloc.geometry import quaternion_to_rotation, rotation_to_quaternion
+from simloc.geometry import axis_angle_to_rotation, quaternion_to_rotation, rotation_to_quaternion
 from simloc.sevenscenes import DatasetFormatError, read_pose, read_split
 
 _POSE_FILE = re.compile(r"^frame-(\d+)\.pose\.txt$")
@@ -174,11 +174,11 @@ def align_to_volume(T_world_cam: np.ndarray, volume_min, volume_max) -> np.ndarr
     up /= n
     z = np.array([0.0, 0.0, 1.0])
     v, c = np.cross(up, z), float(np.dot(up, z))
-    if np.linalg.norm(v) < 1e-9:
+    s = float(np.linalg.norm(v))
+    if s < 1e-9:
         R = np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    else:
-        vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-        R = np.eye(3) + vx + vx @ vx / (1.0 + c)  # Rodrigues: up -> z
+    else:  # about up x z, by the angle between them
+        R = axis_angle_to_rotation(v / s * np.arctan2(s, c))
     P = T[:, :3, 3] @ R.T
     lo, hi = np.asarray(volume_min, float), np.asarray(volume_max, float)
     target = (lo + hi) / 2
