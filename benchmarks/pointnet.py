@@ -22,8 +22,8 @@ import time
 import numpy as np
 import torch
 
-from fusionloc import pointnet2
-from fusionloc.pointnet2 import (
+from fusionloc.models import pointnet2
+from fusionloc.models.pointnet2 import (
     PointEncoder,
     PointNetConfig,
     SetAbstraction,

@@ -25,9 +25,9 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 import numpy as np  # noqa: E402
 
-from simloc.scene import build_scene  # noqa: E402
-from simloc.scenes_lookup import resolve_scene  # noqa: E402
-from simloc.trajectory import plan_sequence  # noqa: E402
+from simloc.render.trajectory import plan_sequence  # noqa: E402
+from simloc.scene.build import build_scene  # noqa: E402
+from simloc.scene.library import resolve_scene  # noqa: E402
 
 
 def plain_scene(geometry, lights):
@@ -70,7 +70,7 @@ def time_plain(geometry, lights, poses, K):
 
 
 def time_simloc(geometry, poses, K):
-    from simloc.renderer import Renderer
+    from simloc.render.renderer import Renderer
 
     r = Renderer(geometry, 640, 480)
     r.render(poses[0], K)

@@ -71,18 +71,18 @@ def per_frame(repeats: int) -> list[tuple[str, float]]:
         ("kinect_v1 colour with jpeg_quality 90",
          lambda: get_sensor("kinect_v1", jpeg_quality=90).color(rgb, ctx, np.random.default_rng(0))),
     ]
-    from simloc.sevenscenes import encode_depth_mm, encode_png
+    from simloc.format import encode_depth_mm, encode_png
 
     noisy_mm = encode_depth_mm(kinect.depth(depth, ctx, np.random.default_rng(0)))
     cv_params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
     rows += [
         ("PNG encode, kinect_v1 depth (uint16): OpenCV libpng, zlib level 1, SUB filter",
          lambda: cv2.imencode(".png", noisy_mm, cv_params)),
-        ("PNG encode, kinect_v1 depth (uint16): simloc.png (ISA-L level 1, SUB filter)",
+        ("PNG encode, kinect_v1 depth (uint16): simloc.format.png (ISA-L level 1, SUB filter)",
          lambda: encode_png(noisy_mm, rgb=False)),
         ("PNG encode, colour (uint8 RGB): OpenCV libpng, zlib level 1, SUB filter",
          lambda: cv2.imencode(".png", rgb, cv_params)),
-        ("PNG encode, colour (uint8 RGB): simloc.png", lambda: encode_png(rgb, rgb=True)),
+        ("PNG encode, colour (uint8 RGB): simloc.format.png", lambda: encode_png(rgb, rgb=True)),
     ]
     out = []
     for name, fn in rows:
@@ -96,7 +96,7 @@ def make_dataset(root: Path, frames: int) -> None:
     """A dataset with the renderer's files, made from shifted room views (no GL needed)."""
     import json
 
-    from simloc.sevenscenes import (
+    from simloc.format import (
         CameraRig,
         atomic_write_bytes,
         encode_png,
@@ -135,7 +135,7 @@ def make_dataset(root: Path, frames: int) -> None:
 
 
 def degrade_throughput(frames: int, workers: int) -> float:
-    from simloc.degrade import degrade_dataset
+    from simloc.dataset.degrade import degrade_dataset
 
     with tempfile.TemporaryDirectory(prefix="simloc-bench-") as tmp:
         src, dst = Path(tmp) / "in", Path(tmp) / "out"

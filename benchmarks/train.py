@@ -29,16 +29,16 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from fusionloc.data import SevenScenesReader
-from fusionloc.dataset import DataConfig, PoseDataset, worker_init
-from fusionloc.losses import MapNetLoss
+from fusionloc.data.dataset import DataConfig, PoseDataset, worker_init
+from fusionloc.data.pointcloud import SamplingConfig
+from fusionloc.data.poses import PoseNormalization
+from fusionloc.data.reader import SevenScenesReader
+from fusionloc.data.testing import write_box_dataset
+from fusionloc.data.transforms import ImageConfig
 from fusionloc.models import ModelConfig, build_model
 from fusionloc.models.backbones import ResNetTrunk
-from fusionloc.pointcloud import SamplingConfig
-from fusionloc.pointnet2 import PointNetConfig
-from fusionloc.poses import PoseNormalization
-from fusionloc.testing import write_box_dataset
-from fusionloc.transforms import ImageConfig
+from fusionloc.models.losses import MapNetLoss
+from fusionloc.models.pointnet2 import PointNetConfig
 
 warnings.simplefilter("ignore")
 
@@ -111,11 +111,10 @@ def step_flops(model: torch.nn.Module, batch: dict, trunk_only: bool = False) ->
 
 def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) -> float:
     """Seconds per `Predictor.predict` call on a 640x480 box-room frame read from PNG files."""
-    from fusionloc.checkpoint import save_checkpoint
-    from fusionloc.predict import Predictor
-    from fusionloc.testing import render_box_frame, tour_poses
-    from simloc import sevenscenes as ss
-
+    from fusionloc.data.testing import render_box_frame, tour_poses
+    from fusionloc.evaluation.predict import Predictor
+    from fusionloc.models.checkpoint import save_checkpoint
+    from simloc import format as ss
     rig = ss.CameraRig()
     dcfg = DataConfig(image=ImageConfig.for_size(S), sampling=SamplingConfig(num_points=N))
     with tempfile.TemporaryDirectory() as tmp:

@@ -2,6 +2,6 @@
 
 import sys
 
-from fusionloc.cli import main
+from fusionloc.commands.cli import main
 
 sys.exit(main())

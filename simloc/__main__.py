@@ -1,5 +1,5 @@
 import sys
 
-from simloc.cli import main
+from simloc.commands.cli import main
 
 sys.exit(main())

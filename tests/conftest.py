@@ -35,8 +35,8 @@ def run_cli(*args, check=True, timeout=600, env=None):
 
 @pytest.fixture(scope="session")
 def room_built():
-    from simloc.scene import build_scene
-    from simloc.scenes_lookup import resolve_scene
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
 
     return build_scene(resolve_scene("room"))
 

@@ -39,7 +39,7 @@ def _path_stats(built, trajs):
     else:
         inside = True
     ext = np.ptp(P, axis=0)
-    from simloc.trajectory import motion_stats
+    from simloc.render.trajectory import motion_stats
 
     speeds = [motion_stats(T)["speed_median"] for T in trajs]
     return {"grid_clearance_min": float(grid.min()), "mesh_distance_min": float(dist.min()),
@@ -64,10 +64,10 @@ def _coverage(trajs, test_ids, dist_m=0.5, angle_deg=30.0):
 
 
 def probe_scenes(args):
-    from simloc.preview import pick_views, plan_all
-    from simloc.renderer import Renderer
-    from simloc.scene import build_scene
-    from simloc.scenes_lookup import resolve_scene
+    from simloc.render.preview import pick_views, plan_all
+    from simloc.render.renderer import Renderer
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
 
     w, h = args.get("size", [160, 120])
     out = {}
@@ -83,7 +83,7 @@ def probe_scenes(args):
             hit.append(float((d > 0).mean()))
             valid.append(float(((d >= 0.8) & (d <= 4.0)).mean()))
         r.close()
-        from simloc.render import test_sequence_ids
+        from simloc.render.job import test_sequence_ids
 
         test_ids = spec.test_ids or test_sequence_ids(spec.sequences, spec.test_sequences)
         res["test_covered"], res["test_nearest_median"] = _coverage(trajs, test_ids)
@@ -96,10 +96,10 @@ def probe_scenes(args):
 def probe_mesh(args):
     import trimesh
 
-    from simloc.preview import pick_views, plan_all
-    from simloc.renderer import Renderer
-    from simloc.scene import build_scene
-    from simloc.scenes_lookup import resolve_scene
+    from simloc.render.preview import pick_views, plan_all
+    from simloc.render.renderer import Renderer
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
 
     w, h = args.get("size", [160, 120])
     spec = resolve_scene(args["path"], **args.get("options", {}))
@@ -147,9 +147,9 @@ def probe_mesh(args):
 def probe_view(args):
     """Ideal depth (list of rows) of one view of a scene from `eye` towards `target`."""
     from simloc.geometry import look_at
-    from simloc.renderer import Renderer
-    from simloc.scene import build_scene
-    from simloc.scenes_lookup import resolve_scene
+    from simloc.render.renderer import Renderer
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
 
     w, h = args.get("size", [160, 120])
     built = build_scene(resolve_scene(args["scene"]), texel_scale=0.3)

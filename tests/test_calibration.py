@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from simloc.calibration import (
+from simloc.commands.cli import main
+from simloc.sensors.calibration import (
     DEFAULT_REALDATA,
     STEP_DEPTHS,
     calibrate,
@@ -16,7 +17,6 @@ from simloc.calibration import (
     read_nyu_raw_depth,
     read_tum_depth,
 )
-from simloc.cli import main
 
 pytestmark = pytest.mark.skipif(not (DEFAULT_REALDATA / "tum-kinect-v1").is_dir(),
                                 reason="shared/realdata is not available")

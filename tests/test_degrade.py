@@ -9,11 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from simloc.cli import main
-from simloc.sensors.kinect_v1 import DEPTH_EFFECTS
-from simloc.sensors.spec import format_sensor_spec, parse_sensor_spec
-from simloc.sensors.synthetic import box_on_wall, tilted_plane
-from simloc.sevenscenes import (
+from simloc.commands.cli import main
+from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
     atomic_write_bytes,
@@ -27,6 +24,9 @@ from simloc.sevenscenes import (
     write_pose,
     write_split,
 )
+from simloc.sensors.kinect_v1 import DEPTH_EFFECTS
+from simloc.sensors.spec import format_sensor_spec, parse_sensor_spec
+from simloc.sensors.synthetic import box_on_wall, tilted_plane
 
 H, W = 120, 160
 
@@ -185,8 +185,7 @@ def test_parse_sensor_params_reads_json_values():
 
 
 def test_link_or_copy_falls_back_to_a_copy(tmp_path, monkeypatch):
-    from simloc import degrade
-
+    from simloc.dataset import degrade
     src = tmp_path / "a.png"
     src.write_bytes(b"data")
     dst = tmp_path / "b.png"

@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from simloc.figures import backproject, edge_fraction
 from simloc.sensors.blur import box_blur_depth
+from simloc.sensors.figures import backproject, edge_fraction
 from tests.conftest import run_cli
 
 

@@ -1,4 +1,4 @@
-"""fusionloc.dataset: samples for each model's inputs, seeded randomness, the cache."""
+"""fusionloc.data.dataset: samples for each model's inputs, seeded randomness, the cache."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from fusionloc.data import SevenScenesReader
-from fusionloc.dataset import DataConfig, PoseDataset, worker_init
-from fusionloc.pointcloud import SamplingConfig
-from fusionloc.poses import PoseNormalization, qexp
-from fusionloc.testing import write_box_dataset
-from fusionloc.transforms import ImageConfig
+from fusionloc.data.dataset import DataConfig, PoseDataset, worker_init
+from fusionloc.data.pointcloud import SamplingConfig
+from fusionloc.data.poses import PoseNormalization, qexp
+from fusionloc.data.reader import SevenScenesReader
+from fusionloc.data.testing import write_box_dataset
+from fusionloc.data.transforms import ImageConfig
 
 
 @pytest.fixture(scope="module")

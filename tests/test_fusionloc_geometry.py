@@ -6,19 +6,19 @@ import numpy as np
 import pytest
 import torch
 
-from fusionloc.metrics import rotation_error_deg, summarize_errors, translation_error
-from fusionloc.pointcloud import (
+from fusionloc.data.pointcloud import (
     FewPointsError,
     SamplingConfig,
     depth_to_points,
     register_depth_to_color,
     sample_points,
 )
-from fusionloc.poses import PoseNormalization, pose_to_tq, qexp, qlog, tq_to_pose
-from fusionloc.testing import render_box_frame
-from fusionloc.transforms import ImageConfig, jet_depth, prepare_depth_image, prepare_image
+from fusionloc.data.poses import PoseNormalization, pose_to_tq, qexp, qlog, tq_to_pose
+from fusionloc.data.testing import render_box_frame
+from fusionloc.data.transforms import ImageConfig, jet_depth, prepare_depth_image, prepare_image
+from fusionloc.evaluation.metrics import rotation_error_deg, summarize_errors, translation_error
+from simloc.format import CameraRig, PinholeIntrinsics
 from simloc.geometry import axis_angle_to_rotation, quaternion_to_rotation, rotation_to_quaternion
-from simloc.sevenscenes import CameraRig, PinholeIntrinsics
 
 K = PinholeIntrinsics(585.0 / 4, 585.0 / 4, 80.0, 60.0)  # 160 x 120
 

@@ -9,12 +9,12 @@ import pytest
 import torch
 import torchvision
 
-from fusionloc.losses import MapNetLoss
 from fusionloc.models import MODELS, ModelConfig, PretrainedWeightsError, build_model
 from fusionloc.models.attention import SelfAttention
 from fusionloc.models.backbones import ResNetTrunk
-from fusionloc.pointnet2 import PointNetConfig
-from simloc.registry import UnknownNameError
+from fusionloc.models.losses import MapNetLoss
+from fusionloc.models.pointnet2 import PointNetConfig
+from simloc.format.registry import UnknownNameError
 
 NAMES = ["fusionloc", "pointnet_pose", "depth_posenet", "posenet", "rgbd_posenet"]
 

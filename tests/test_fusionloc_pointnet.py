@@ -8,8 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from fusionloc import pointnet2
-from fusionloc.pointnet2 import (
+from fusionloc.models import pointnet2
+from fusionloc.models.pointnet2 import (
     PointEncoder,
     PointNetConfig,
     SetAbstraction,

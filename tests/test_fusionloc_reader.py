@@ -1,4 +1,4 @@
-"""fusionloc.data: the 7-Scenes reader on real files and on every malformed input."""
+"""fusionloc.data.reader: the 7-Scenes reader on real files and on every malformed input."""
 
 from __future__ import annotations
 
@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusionloc.data import SevenScenesReader, find_scenes, split_sequences
-from fusionloc.testing import write_box_dataset
-from simloc.sevenscenes import DatasetFormatError
+from fusionloc.data.reader import SevenScenesReader, find_scenes, split_sequences
+from fusionloc.data.testing import write_box_dataset
+from simloc.format import DatasetFormatError
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
 if not REAL.is_dir():
@@ -131,7 +131,7 @@ def test_corrupt_images(scene):
 
 
 def test_wrong_depth_size(scene):
-    from simloc.sevenscenes import write_depth_png
+    from simloc.format import write_depth_png
 
     write_depth_png(scene / "seq-01" / "frame-000000.depth.png", np.ones((10, 10), np.float32))
     _expect(scene, "frame-000000.depth.png: depth is 10x10, camera says 80x60")
@@ -147,7 +147,7 @@ def test_malformed_camera_json(scene):
 def test_skip_bad_frames_with_warning(scene, caplog):
     (scene / "seq-01" / "frame-000001.pose.txt").write_text("1 2 3")
     (scene / "seq-01" / "frame-000002.depth.png").write_bytes(b"junk")
-    with caplog.at_level(logging.WARNING, logger="fusionloc.data"):
+    with caplog.at_level(logging.WARNING, logger="fusionloc.data.reader"):
         r = SevenScenesReader(scene, "train", skip_bad=True)
         assert len(r) == 2  # bad pose dropped at listing
         f = r.read_or_neighbour(1)  # corrupt depth replaced by its neighbour

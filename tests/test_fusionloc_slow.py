@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from fusionloc.cli import main
-from fusionloc.testing import write_box_dataset
+from fusionloc.commands.cli import main
+from fusionloc.data.testing import write_box_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 CPU = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "512", "--fusion-dim",
@@ -69,7 +69,7 @@ def test_torchrun_two_cpu_processes(tmp_path):
     assert cfg["world_size"] == 2
     rows = (run / "metrics.csv").read_text().strip().splitlines()
     assert len(rows) == 3  # header + 2 epochs, written once (rank 0)
-    from fusionloc.checkpoint import load_checkpoint
+    from fusionloc.models.checkpoint import load_checkpoint
 
     ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
     assert not any(k.startswith("module.") for k in ck["state_dict"])  # plain, not DDP-wrapped

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from fusionloc.checkpoint import load_checkpoint
-from fusionloc.cli import main
-from fusionloc.data import SevenScenesReader
-from fusionloc.poses import PoseNormalization
-from fusionloc.report import make_table
-from fusionloc.testing import write_box_dataset
+from fusionloc.commands.cli import main
+from fusionloc.data.poses import PoseNormalization
+from fusionloc.data.reader import SevenScenesReader
+from fusionloc.data.testing import write_box_dataset
+from fusionloc.evaluation.report import make_table
+from fusionloc.models.checkpoint import load_checkpoint
 
 TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
         "32", "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size",
@@ -211,9 +211,10 @@ def test_cuda_without_gpu(scene, tmp_path, capsys):
 
 
 def test_a_non_finite_loss_stops_training_with_a_clear_error(scene, tmp_path, monkeypatch):
-    from fusionloc.train import TrainConfig, train
+    from fusionloc.training.train import TrainConfig, train
 
-    monkeypatch.setattr("fusionloc.losses.MapNetLoss.forward", lambda self, pred, target: pred.sum() * float("nan"))
+    monkeypatch.setattr("fusionloc.models.losses.MapNetLoss.forward",
+                        lambda self, pred, target: pred.sum() * float("nan"))
     cfg = TrainConfig(data=str(scene), model="pointnet_pose", epochs=1, out=str(tmp_path / "nan"))
     cfg.workers, cfg.progress = 0, False
     cfg.model_config.pretrained = "none"

@@ -1,6 +1,6 @@
 """Headless GL selection: OSMesa by default, EGL on request, clear errors naming the package."""
 
-from simloc.gl import gl_error
+from simloc.render.gl import gl_error
 from tests.conftest import run_cli
 
 SMALL = ["render", "--frames", 4, "--sequences", 2, "--test-sequences", 1, "--width", 64, "--height", 48,
@@ -10,7 +10,7 @@ SMALL = ["render", "--frames", 4, "--sequences", 2, "--test-sequences", 1, "--wi
 def test_egl_renders_the_same_depth_as_osmesa(tmp_path):
     import numpy as np
 
-    from simloc.sevenscenes import read_depth_png
+    from simloc.format import read_depth_png
 
     run_cli(*SMALL, "--out", tmp_path / "osmesa")
     run_cli(*SMALL, "--out", tmp_path / "egl", "--gl", "egl")

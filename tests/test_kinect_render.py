@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from simloc.sevenscenes import read_color, read_depth_png
+from simloc.format import read_color, read_depth_png
 from tests.conftest import run_cli
 
 pytestmark = pytest.mark.slow

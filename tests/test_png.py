@@ -1,4 +1,4 @@
-"""simloc.png writes PNGs that libpng (OpenCV) and Pillow decode to the exact input."""
+"""simloc.format.png writes PNGs that libpng (OpenCV) and Pillow decode to the exact input."""
 
 import io
 import zlib
@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from simloc import png
-from simloc.sevenscenes import DEPTH_INVALID, decode_depth_mm, encode_depth_mm, encode_png
+from simloc.format import DEPTH_INVALID, decode_depth_mm, encode_depth_mm, encode_png, png
 
 
 def _images():

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from simloc.format import read_camera_json, read_depth_png, read_pose, read_split
 from simloc.geometry import rigidity_error
-from simloc.sevenscenes import read_camera_json, read_depth_png, read_pose, read_split
 from tests.conftest import ROOT, run_cli
 
 SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,

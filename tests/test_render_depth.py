@@ -11,7 +11,7 @@ K = np.array([[146.25, 0, 80.0], [0, 146.25, 60.0], [0, 0, 1.0]])
 
 @pytest.fixture(scope="module")
 def renderer(room_built):
-    from simloc.renderer import Renderer  # torch is already imported (conftest): the safe order
+    from simloc.render.renderer import Renderer  # torch is already imported (conftest): the safe order
 
     r = Renderer(room_built.geometry, W, H)
     yield r
@@ -92,9 +92,9 @@ def test_torch_and_torchvision_then_opengl_in_one_process_renders():
     code = (
         "import torch, torchvision\n"
         "import numpy as np\n"
-        "from simloc.scene import build_scene\n"
-        "from simloc.scenes_lookup import resolve_scene\n"
-        "from simloc.renderer import Renderer\n"
+        "from simloc.scene.build import build_scene\n"
+        "from simloc.scene.library import resolve_scene\n"
+        "from simloc.render.renderer import Renderer\n"
         "from simloc.geometry import look_at\n"
         "r = Renderer(build_scene(resolve_scene('room'), texel_scale=0.25).geometry, 64, 48)\n"
         "K = np.array([[58.5, 0, 32], [0, 58.5, 24], [0, 0, 1.0]])\n"

@@ -3,25 +3,23 @@ new keys ([split] test_ids, [camera] view) are checked; template errors name the
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-import scenes
 from simloc.errors import SimlocError
-from simloc.scene import build_scene
-from simloc.scenefile import SceneFileError, load_scene_file, parse_scene
+from simloc.scene.build import build_scene
+from simloc.scene.library import scene_names, scene_path, scenes_dir
+from simloc.scene.spec import SceneFileError, load_scene_file, parse_scene
 
-ROOM = Path(scenes.__file__).parent / "room.toml"
+ROOM = scenes_dir() / "room.toml"
 
 
 def test_every_shipped_scene_file_parses_with_its_name():
-    names = [n for n, _ in scenes.scene_names()]
+    names = [n for n, _ in scene_names()]
     for n in ["room", "sim-chess", "sim-fire", "sim-heads", "sim-office", "sim-pumpkin", "sim-redkitchen",
               "sim-stairs"]:
         assert n in names
-        spec = load_scene_file(scenes.scene_path(n))
+        spec = load_scene_file(scene_path(n))
         assert spec.name == n and spec.camera is not None and spec.room is not None
         assert all(o.material or o.materials for o in spec.objects)
 

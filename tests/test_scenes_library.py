@@ -12,10 +12,10 @@ import sys
 import numpy as np
 import pytest
 
-from simloc.render import plan_sequences
-from simloc.scenes_lookup import resolve_scene
-from simloc.sevenscenes import read_split
-from simloc.sim7 import REAL_TOTAL, SIM7, sim7_frames
+from simloc.format import read_split
+from simloc.render.job import plan_sequences
+from simloc.render.sim7 import REAL_TOTAL, SIM7, sim7_frames
+from simloc.scene.library import resolve_scene
 from tests.conftest import ROOT, run_cli
 
 # DESIGN §3: the official splits (train / test sequence numbers) of the real scenes

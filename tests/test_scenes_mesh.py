@@ -15,10 +15,10 @@ import trimesh
 from PIL import Image
 
 from simloc.errors import SimlocError
-from simloc.meshes import MeshFileError, load_mesh_file, scene_from_mesh_file
-from simloc.scene import build_scene
-from simloc.scenes_lookup import resolve_scene
-from simloc.trajectory import plan_sequence
+from simloc.render.trajectory import plan_sequence
+from simloc.scene.build import build_scene
+from simloc.scene.library import resolve_scene
+from simloc.scene.meshes import MeshFileError, load_mesh_file, scene_from_mesh_file
 from tests.conftest import ROOT, run_cli
 
 RED = (200, 30, 30)

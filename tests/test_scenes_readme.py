@@ -7,9 +7,9 @@ import re
 import numpy as np
 import trimesh
 
-from simloc.scene import build_scene
-from simloc.scenefile import load_scene_file
-from simloc.trajectory import plan_sequence
+from simloc.render.trajectory import plan_sequence
+from simloc.scene.build import build_scene
+from simloc.scene.spec import load_scene_file
 from tests.conftest import ROOT
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from simloc.format import read_pose, read_split
 from simloc.geometry import axis_angle_to_rotation
-from simloc.sevenscenes import read_pose, read_split
-from simloc.trajectory_io import (
+from simloc.render.trajectory_io import (
     Trajectory,
     TrajectoryError,
     load_replay,
@@ -140,10 +140,10 @@ def test_real_pose_files_of_other_datasets_are_read():
 
 
 def test_trajectory_align_stands_a_foreign_path_upright_in_the_volume():
-    from simloc.scene import build_scene
-    from simloc.scenes_lookup import resolve_scene
-    from simloc.trajectory import plan_sequence
-    from simloc.trajectory_io import align_to_volume
+    from simloc.render.trajectory import plan_sequence
+    from simloc.render.trajectory_io import align_to_volume
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
 
     built = build_scene(resolve_scene("sim-chess"), texel_scale=0.2)
     T = plan_sequence(built, 0, 6, 300, seed=0)  # upright, in the scene's frame

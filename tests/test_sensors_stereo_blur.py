@@ -4,13 +4,13 @@ external depth estimators."""
 import numpy as np
 import pytest
 
+from simloc.format import write_depth_png
 from simloc.geometry import look_at
-from simloc.scene import build_scene
-from simloc.scenefile import parse_scene
+from simloc.scene.build import build_scene
+from simloc.scene.spec import parse_scene
 from simloc.sensors import get_sensor
 from simloc.sensors.base import FrameContext
 from simloc.sensors.blur import box_blur_depth
-from simloc.sevenscenes import write_depth_png
 
 W, H = 320, 240
 K = np.array([[292.5, 0, 160.0], [0, 292.5, 120.0], [0, 0, 1.0]])
@@ -26,7 +26,7 @@ PLANE_SCENE = {
 
 @pytest.fixture(scope="module")
 def plane_renderer():
-    from simloc.renderer import Renderer
+    from simloc.render.renderer import Renderer
 
     built = build_scene(parse_scene(PLANE_SCENE))
     r = Renderer(built.geometry, W, H)

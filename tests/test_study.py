@@ -7,8 +7,8 @@ import warnings
 
 import pytest
 
-from fusionloc.cli import main
-from fusionloc.study import StudyError, parse_condition
+from fusionloc.commands.cli import main
+from fusionloc.experiments.study import StudyError, parse_condition
 
 TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim", "32",
         "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size", "8", "--workers", "0",
@@ -16,7 +16,7 @@ TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "-
 
 
 def test_condition_list_splits_on_sensor_names():
-    from fusionloc.study import split_conditions
+    from fusionloc.experiments.study import split_conditions
 
     assert split_conditions("ideal, kinect_v1@1:shadows=off,grazing=off,near,blur11,stereo") == [
         "ideal", "kinect_v1@1:shadows=off,grazing=off,near", "blur11", "stereo"]

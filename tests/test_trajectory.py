@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from simloc.geometry import rigidity_error
-from simloc.trajectory import motion_stats, plan_sequence
+from simloc.render.trajectory import motion_stats, plan_sequence
 
 N_SEQ, N_FRAMES = 6, 300
 
@@ -59,7 +59,7 @@ def test_cameras_look_at_content_within_range(room_built, room_trajectories):
 
 
 def test_test_sequences_revisit_training_space_without_copying(room_trajectories):
-    from simloc.render import test_sequence_ids
+    from simloc.render.job import test_sequence_ids
 
     test = set(test_sequence_ids(N_SEQ, 2))
     train = [T for k, T in enumerate(room_trajectories, 1) if k not in test]

@@ -18,7 +18,7 @@ import torch
 import torchvision
 from torch import nn
 
-from simloc.registry import Registry
+from simloc.format.registry import Registry
 
 log = logging.getLogger("fusionloc.backbones")
 

@@ -18,8 +18,8 @@ from torch import nn
 
 from fusionloc.models.attention import SelfAttention
 from fusionloc.models.backbones import ResNetTrunk
-from fusionloc.pointnet2 import PointEncoder, PointNetConfig
-from simloc.registry import Registry
+from fusionloc.models.pointnet2 import PointEncoder, PointNetConfig
+from simloc.format.registry import Registry
 
 MODELS: Registry = Registry("model")
 

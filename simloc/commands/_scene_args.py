@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from simloc.errors import SimlocError
-from simloc.meshes import CAMERA_MODES, UP_AXES
+from simloc.scene.meshes import CAMERA_MODES, UP_AXES
 
 
 def add_mesh_arguments(p) -> None:
@@ -38,6 +38,6 @@ def mesh_options_from_args(args) -> dict:
 
 
 def is_mesh_path(scene: str) -> bool:
-    from simloc.scenes_lookup import MESH_SUFFIXES
+    from simloc.scene.library import MESH_SUFFIXES
 
     return scene.lower().endswith(MESH_SUFFIXES)

@@ -18,7 +18,7 @@ ORDER = 40
 
 
 def add_arguments(p) -> None:
-    from simloc.calibration import DEFAULT_REALDATA
+    from simloc.sensors.calibration import DEFAULT_REALDATA
 
     p.add_argument("--realdata", default=str(DEFAULT_REALDATA), metavar="DIR",
                    help="folder with tum-kinect-v1/ and nyu-kinect-v1/")
@@ -33,7 +33,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from simloc.calibration import calibrate, figure, step_errors, table_markdown
+    from simloc.sensors.calibration import calibrate, figure, step_errors, table_markdown
     from simloc.sensors.kinect_v1 import KinectV1Params
 
     params = KinectV1Params(noise_scale=args.noise_scale, max_depth=10.0, off=("right_columns",))

@@ -34,7 +34,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from simloc.degrade import degrade_dataset
+    from simloc.dataset.degrade import degrade_dataset
     from simloc.sensors.spec import parse_sensor_params
 
     params = parse_sensor_params(args.sensor_param)

@@ -21,7 +21,7 @@ def add_arguments(p):
 def run(args) -> int:
     from pathlib import Path
 
-    from simloc.figures import conv_depth_figure
+    from simloc.sensors.figures import conv_depth_figure
 
     if args.kernel < 1 or args.kernel % 2 == 0:
         raise SimlocError(f"--kernel must be odd and positive, got {args.kernel}")

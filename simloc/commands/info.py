@@ -15,7 +15,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from simloc.info import format_summary, summarize
+    from simloc.dataset.info import format_summary, summarize
 
     s = summarize(args.dir)
     print(json.dumps(s, indent=2) if args.json else format_summary(s))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
-from simloc.sim7 import SIM7, SIM7_NAME
+from simloc.render.sim7 import SIM7, SIM7_NAME
 
 NAME = "preview"
 ORDER = 15
@@ -31,7 +31,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    from simloc.preview import make_preview
+    from simloc.render.preview import make_preview
 
     opts = mesh_options_from_args(args)
     if args.scene == SIM7_NAME:
@@ -42,7 +42,7 @@ def run(args) -> int:
         return 0
     out = args.out
     if out is None:
-        from simloc.scenes_lookup import resolve_scene
+        from simloc.scene.library import resolve_scene
 
         out = str(Path("previews") / f"{resolve_scene(args.scene, **opts).name}.png")
     st = make_preview(args.scene, out, views=args.views, width=args.width, height=args.height, seed=args.seed,

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.errors import SimlocError
-from simloc.render import RIGS, RenderConfig, render_dataset
+from simloc.render.job import RIGS, RenderConfig, render_dataset
+from simloc.render.sim7 import SIM7_NAME, render_sim7
 from simloc.sensors import sensor_names
 from simloc.sensors.spec import parse_sensor_params
-from simloc.sim7 import SIM7_NAME, render_sim7
 
 NAME = "render"
 ORDER = 10

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from simloc.scene.library import scene_names
+
 NAME = "scenes"
 ORDER = 20
 HELP = "list the shipped scenes, one per line: name, then a short description"
@@ -12,9 +14,7 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    import scenes
-
-    items = scenes.scene_names()
+    items = scene_names()
     width = max(len(n) for n, _ in items)
     for name, desc in items:
         print(f"{name:<{width}}  {desc}")

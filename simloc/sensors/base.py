@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simloc.registry import Registry
+from simloc.format.registry import Registry
 
 # Bits of the per-pixel material flag image that the renderer produces.
 FLAG_IR_ABSORBING = 1

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from simloc.errors import SimlocError
+from simloc.format import frame_stem, read_depth_png, sequence_dir_name
 from simloc.sensors.base import SENSORS, FrameContext, SensorModel
-from simloc.sevenscenes import frame_stem, read_depth_png, sequence_dir_name
 
 
 def load_callable(spec: str):

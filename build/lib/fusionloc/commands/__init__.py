@@ -1,0 +1,1 @@
+"""The `fusionloc` command line (`cli`)."""

@@ -1,0 +1,310 @@
+"""The `fusionloc` command line: train, eval, report, predict, protocol, demo.
+
+Errors a user can cause (bad paths, corrupt files, unknown names, --device cuda without a
+GPU, ...) end in one message and exit status 2, never a traceback (FUSIONLOC_DEBUG=1 shows
+one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import warnings
+
+import numpy as np
+
+DEFAULTS_NOTE = "defaults are the paper's recipe"
+
+
+def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
+    """Options shared by `train` and `protocol`."""
+    if per_run:
+        p.add_argument("--data", required=True, help="scene folder in the 7-Scenes layout")
+        p.add_argument("--model", default="fusionloc",
+                       help="fusionloc, pointnet_pose, depth_posenet, posenet, rgbd_posenet")
+        p.add_argument("--out", default=None, help="run folder (default: runs/<scene>-<model>)")
+        p.add_argument("--resume", action="store_true", help="continue from RUNDIR/last.pt")
+        p.add_argument("--init", default=None, metavar="CKPT",
+                       help="start from the weights of a checkpoint of the same model "
+                            "(e.g. trained on synthetic data) and fine-tune")
+    g = p.add_argument_group("optimisation")
+    g.add_argument("--epochs", type=int, default=100)
+    g.add_argument("--batch-size", type=int, default=64, help="per process under torchrun")
+    g.add_argument("--lr", type=float, default=1e-4)
+    g.add_argument("--weight-decay", type=float, default=5e-4)
+    g.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant")
+    g.add_argument("--beta0", type=float, default=0.0, help="initial beta of the MapNet loss")
+    g.add_argument("--gamma0", type=float, default=-3.0, help="initial gamma of the MapNet loss")
+    g = p.add_argument_group("model")
+    g.add_argument("--backbone", default="resnet34", help="resnet18, resnet34 or resnet50")
+    g.add_argument("--pretrained", default="imagenet", metavar="imagenet|PATH|none",
+                   help="ImageNet weights (cached or downloadable), a torchvision state dict, "
+                        "or none (random initialisation, with a warning)")
+    g.add_argument("--feat-dim", type=int, default=1024, help="FC size after the ResNet")
+    g.add_argument("--fusion-dim", type=int, default=1024, help="FC size after concatenation")
+    g.add_argument("--dropout", type=float, default=0.5)
+    g.add_argument("--no-attention", action="store_true", help="drop the AtLoc attention block")
+    g.add_argument("--point-net", choices=["paper", "small"], default="paper",
+                   help="PointNet++ SA configuration: paper (SSG 512/128, 1024 global) or small "
+                        "(CPU-friendly: 128/32, 512 global)")
+    g.add_argument("--point-scale", type=float, default=None,
+                   help="divide points (m) by this before PointNet++ (default 2.0)")
+    g = p.add_argument_group("data")
+    g.add_argument("--image-size", type=int, default=224, help="square crop side, px")
+    g.add_argument("--resize", type=int, default=None,
+                   help="shorter side before cropping (default: image-size * 256 / 224)")
+    g.add_argument("--points", type=int, default=1024, help="pseudo-LiDAR points per frame")
+    g.add_argument("--sampling", choices=["random", "fps"], default="random")
+    g.add_argument("--few-points", choices=["replace", "skip"], default="replace",
+                   help="frames with fewer valid points than --points: sample with replacement "
+                        "and flag, or skip with a warning")
+    g.add_argument("--register-depth", action="store_true",
+                   help="re-project depth into the colour camera for the depth-image models "
+                        "(the pseudo-LiDAR always uses the depth camera)")
+    g.add_argument("--skip-bad", action="store_true",
+                   help="skip missing/corrupt frames with a warning instead of failing")
+    g.add_argument("--cache", action="store_true",
+                   help="keep decoded, resized frames in memory (per loader worker)")
+    g.add_argument("--max-train-frames", type=int, default=None,
+                   help="use an evenly spaced subset of the training frames")
+    g.add_argument("--max-val-frames", type=int, default=None,
+                   help="use an evenly spaced subset of the validation frames")
+    g.add_argument("--val-split", choices=["test", "heldout"], default="test",
+                   help="validate on the test split, or on the held-out end of each training "
+                        "sequence")
+    g.add_argument("--val-fraction", type=float, default=0.1)
+    g.add_argument("--val-every", type=int, default=1, help="validate every N epochs")
+    g = p.add_argument_group("run")
+    g.add_argument("--device", default="cpu", help="cpu or cuda (AMP is used on CUDA)")
+    g.add_argument("--workers", type=int, default=2, help="DataLoader worker processes")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    g.add_argument("--no-progress", action="store_true")
+
+
+def train_config_from_args(a: argparse.Namespace):
+    from fusionloc.data.dataset import DataConfig
+    from fusionloc.models import ModelConfig
+    from fusionloc.data.pointcloud import SamplingConfig
+    from fusionloc.models.pointnet2 import PointNetConfig
+    from fusionloc.training.train import TrainConfig
+    from fusionloc.data.transforms import ImageConfig
+
+    point = PointNetConfig() if a.point_net == "paper" else PointNetConfig.small()
+    if a.point_scale is not None:
+        point.point_scale = a.point_scale
+    mcfg = ModelConfig(backbone=a.backbone, pretrained=a.pretrained, feat_dim=a.feat_dim,
+                       fusion_dim=a.fusion_dim, dropout=a.dropout,
+                       attention=not a.no_attention, point=point)
+    img = ImageConfig.for_size(a.image_size)
+    if a.resize is not None:
+        img = ImageConfig(resize=a.resize, crop=a.image_size)
+    dcfg = DataConfig(image=img, sampling=SamplingConfig(num_points=a.points, method=a.sampling,
+                                                         policy=a.few_points),
+                      register_depth=a.register_depth, skip_bad=a.skip_bad, cache=a.cache)
+    return TrainConfig(
+        data=getattr(a, "data", "") or "", model=getattr(a, "model", "fusionloc"),
+        out=getattr(a, "out", None) or "", epochs=a.epochs, batch_size=a.batch_size, lr=a.lr,
+        weight_decay=a.weight_decay, lr_schedule=a.lr_schedule, beta0=a.beta0, gamma0=a.gamma0,
+        val_split=a.val_split, val_fraction=a.val_fraction, val_every=a.val_every,
+        max_train_frames=a.max_train_frames, max_val_frames=a.max_val_frames, device=a.device,
+        workers=a.workers, seed=a.seed, init=getattr(a, "init", None),
+        resume=getattr(a, "resume", False), progress=not a.no_progress,
+        model_config=mcfg, data_config=dcfg)
+
+
+def cmd_train(a) -> int:
+    from pathlib import Path
+
+    from fusionloc.training.train import train
+
+    cfg = train_config_from_args(a)
+    if not cfg.out:
+        cfg.out = str(Path("runs") / f"{Path(a.data).resolve().name}-{a.model}")
+    best = train(cfg)
+    print(json.dumps({"out": cfg.out, "best": best}, indent=2))
+    return 0
+
+
+def cmd_eval(a) -> int:
+    from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+
+    m = evaluate(EvalConfig(data=a.data, checkpoint=a.checkpoint, split=a.split, out=a.out,
+                            device=a.device, batch_size=a.batch_size, workers=a.workers,
+                            max_frames=a.max_frames, progress=not a.no_progress))
+    keys = ["frames", "median_translation_m", "median_rotation_deg", "mean_translation_m",
+            "mean_rotation_deg", "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg",
+            "baseline_mean_position_median_translation_m"]
+    print(json.dumps({k: m[k] for k in keys}, indent=2))
+    return 0
+
+
+def cmd_report(a) -> int:
+    from pathlib import Path
+
+    from fusionloc.evaluation.report import write_report
+
+    out = a.out or (a.runs[0] if Path(a.runs[0]).is_dir() else ".")
+    path = write_report(a.runs, out)
+    print(path.read_text(), end="")
+    print(f"(written to {path})", file=sys.stderr)
+    return 0
+
+
+def cmd_predict(a) -> int:
+    from fusionloc.data.poses import pose_to_tq
+    from fusionloc.evaluation.predict import predict_files
+
+    T = predict_files(a.checkpoint, a.color, a.depth, a.camera, a.device)
+    t, q = pose_to_tq(T)
+    if a.json:
+        print(json.dumps({"T_world_cam": T.tolist(), "t": t.tolist(), "q_wxyz": q.tolist()}))
+        return 0
+    print("T_world_cam (camera-to-world):")
+    print(np.array2string(T, precision=6, suppress_small=True))
+    print("t (m):", " ".join(f"{v:.6f}" for v in t))
+    print("q (w, x, y, z):", " ".join(f"{v:.6f}" for v in q))
+    return 0
+
+
+def cmd_protocol(a) -> int:
+    from fusionloc.experiments.protocol import run_protocol
+
+    cfg = train_config_from_args(a)
+    models = [m.strip() for m in a.models.split(",") if m.strip()]
+    from fusionloc.models import MODELS
+
+    for m in models:
+        MODELS.get(m)  # unknown names fail before any training
+    path = run_protocol(a.root, models, cfg, a.out)
+    print(path.read_text(), end="")
+    return 0
+
+
+def cmd_demo(a) -> int:
+    from fusionloc.experiments.demo import DemoConfig, run_demo
+
+    path = run_demo(DemoConfig(out=a.out, frames=a.frames, sequences=a.sequences,
+                               width=a.width, height=a.height, epochs=a.epochs,
+                               image_size=a.image_size, points=a.points,
+                               train_frames=a.train_frames, seed=a.seed,
+                               workers=a.workers, device=a.device, models=a.models,
+                               progress=not a.no_progress))
+    print(path.read_text(), end="")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    p = argparse.ArgumentParser(prog="fusionloc", description="Train and evaluate FusionLoc "
+                                "and its baselines on datasets in the 7-Scenes layout.")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    t = sub.add_parser("train", help="train a model on a scene", formatter_class=fmt,
+                       description=f"Train a pose regressor ({DEFAULTS_NOTE}).")
+    add_train_options(t)
+    t.set_defaults(_run=cmd_train)
+
+    e = sub.add_parser("eval", help="evaluate a checkpoint on a split", formatter_class=fmt)
+    e.add_argument("--data", required=True)
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--split", default="test", choices=["train", "test", "all"])
+    e.add_argument("--out", default=None, help="default: <checkpoint folder>/eval_<split>")
+    e.add_argument("--device", default="cpu")
+    e.add_argument("--batch-size", type=int, default=32)
+    e.add_argument("--workers", type=int, default=2)
+    e.add_argument("--max-frames", type=int, default=None)
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(_run=cmd_eval)
+
+    r = sub.add_parser("report", help="Table II from eval/run folders", formatter_class=fmt)
+    r.add_argument("runs", nargs="+", metavar="RUN_OR_EVAL_DIR")
+    r.add_argument("--out", default=None, help="folder for report.md/csv/json "
+                   "(default: the first folder given)")
+    r.set_defaults(_run=cmd_report)
+
+    pr = sub.add_parser("predict", help="pose of one frame", formatter_class=fmt)
+    pr.add_argument("--checkpoint", required=True)
+    pr.add_argument("--color", default=None, metavar="PNG")
+    pr.add_argument("--depth", default=None, metavar="PNG")
+    pr.add_argument("--camera", default=None, metavar="camera.json",
+                    help="default: the training data's camera stored in the checkpoint")
+    pr.add_argument("--device", default="cpu")
+    pr.add_argument("--json", action="store_true", help="print one JSON object")
+    pr.set_defaults(_run=cmd_predict)
+
+    pc = sub.add_parser("protocol", help="train + eval every model on every scene, then report",
+                        formatter_class=fmt)
+    pc.add_argument("--root", required=True, help="folder of scene folders (or one scene)")
+    pc.add_argument("--models", default="fusionloc,pointnet_pose,depth_posenet")
+    pc.add_argument("--out", default="runs/protocol")
+    add_train_options(pc, per_run=False)
+    pc.set_defaults(_run=cmd_protocol)
+
+    from fusionloc.experiments.demo import DemoConfig
+
+    d = DemoConfig()
+    dm = sub.add_parser("demo", help="the main job: render room, train three models, report",
+                        formatter_class=fmt)
+    dm.add_argument("--out", default=d.out)
+    dm.add_argument("--frames", type=int, default=d.frames, help="frames rendered in all")
+    dm.add_argument("--sequences", type=int, default=d.sequences, help="one of them is the test")
+    dm.add_argument("--width", type=int, default=d.width)
+    dm.add_argument("--height", type=int, default=d.height)
+    dm.add_argument("--epochs", type=int, default=d.epochs)
+    dm.add_argument("--image-size", type=int, default=d.image_size)
+    dm.add_argument("--points", type=int, default=d.points)
+    dm.add_argument("--train-frames", type=int, default=d.train_frames,
+                    help="evenly spaced training frames used")
+    dm.add_argument("--models", default=d.models)
+    dm.add_argument("--seed", type=int, default=d.seed)
+    dm.add_argument("--workers", type=int, default=d.workers)
+    dm.add_argument("--device", default=d.device)
+    dm.add_argument("--no-progress", action="store_true")
+    dm.set_defaults(_run=cmd_demo)
+
+    from fusionloc.experiments.study import add_study_parser
+
+    add_study_parser(sub, fmt, add_train_options)
+    return p
+
+
+class _StderrHandler(logging.Handler):
+    """Writes to whatever sys.stderr is at the time (tqdm-friendly, test-capture-friendly)."""
+
+    _fusionloc_cli = True
+
+    def emit(self, record):
+        sys.stderr.write(f"fusionloc: {record.levelname.lower()}: {record.getMessage()}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logger = logging.getLogger("fusionloc")
+    if not any(getattr(h, "_fusionloc_cli", False) for h in logger.handlers):
+        logger.addHandler(_StderrHandler())
+    logger.setLevel(logging.INFO)
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"fusionloc: warning: {msg}\n"
+    if getattr(args, "threads", None):
+        import torch
+
+        torch.set_num_threads(args.threads)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("fusionloc: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, KeyError, FloatingPointError, RuntimeError) as e:
+        if os.environ.get("FUSIONLOC_DEBUG"):
+            raise
+        msg = str(e).strip() or type(e).__name__
+        print(f"fusionloc {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

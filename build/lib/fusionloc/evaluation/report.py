@@ -1,0 +1,131 @@
+"""`fusionloc report`: a Markdown table like the paper's Table II (median translation m,
+rotation deg per scene and model) from eval folders, with the paper's own numbers beside
+ours when the data is the real 7-Scenes. Also writes report.csv and report.json."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from simloc.format import atomic_write_json, atomic_write_text
+
+# The paper's Table II (real 7-Scenes): (median translation m, median rotation deg)
+PAPER = {
+    "depth_posenet": {"chess": (0.33, 13.1), "fire": (0.53, 19.9), "heads": (0.23, 14.5),
+                      "office": (0.43, 18.0), "pumpkin": (0.44, 10.0),
+                      "redkitchen": (0.69, 17.0), "stairs": (0.51, 14.4)},
+    "pointnet_pose": {"chess": (0.19, 5.22), "fire": (0.46, 14.2), "heads": (0.35, 11.2),
+                      "office": (0.36, 13.4), "pumpkin": (0.34, 8.36),
+                      "redkitchen": (0.32, 10.5), "stairs": (0.44, 16.1)},
+    "fusionloc": {"chess": (0.14, 4.79), "fire": (0.31, 10.7), "heads": (0.15, 13.0),
+                  "office": (0.22, 6.13), "pumpkin": (0.21, 3.83), "redkitchen": (0.24, 7.14),
+                  "stairs": (0.35, 11.0)},
+}
+MODEL_ORDER = ["depth_posenet", "pointnet_pose", "fusionloc", "posenet", "rgbd_posenet"]
+LABELS = {"depth_posenet": "Depth-only PoseNet", "pointnet_pose": "PointNet-Pose",
+          "fusionloc": "FusionLoc", "posenet": "PoseNet (RGB)", "rgbd_posenet": "RGB-D PoseNet"}
+
+
+def find_metrics(paths: list[str | Path]) -> list[Path]:
+    """metrics.json files in or under the given run / eval folders (or the files themselves)."""
+    found = []
+    for p in map(Path, paths):
+        if p.is_file() and p.name == "metrics.json":
+            found.append(p)
+        elif p.is_dir():
+            found += sorted(p.rglob("metrics.json"))
+        else:
+            raise ValueError(f"{p}: neither a folder nor a metrics.json")
+    if not found:
+        raise ValueError(f"no metrics.json under {', '.join(map(str, paths))}; run fusionloc eval first")
+    return found
+
+
+def collect(paths: list[str | Path]) -> list[dict]:
+    rows = []
+    for f in find_metrics(paths):
+        try:
+            m = json.loads(f.read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{f}: cannot read metrics ({e})") from None
+        ds = m.get("dataset", {})
+        rows.append({"scene": ds.get("scene", f.parent.name), "synthetic": ds.get("synthetic", True),
+                     "model": m.get("model", "?"), "split": m.get("split", "test"),
+                     "median_translation_m": m["median_translation_m"],
+                     "median_rotation_deg": m["median_rotation_deg"],
+                     "mean_translation_m": m["mean_translation_m"],
+                     "mean_rotation_deg": m["mean_rotation_deg"],
+                     "baseline_m": m.get("baseline_mean_position_median_translation_m"),
+                     "within_10cm_10deg": m.get("within_10cm_10deg"),
+                     "frames": m.get("frames"), "source": str(f)})
+    return rows
+
+
+def _cell(t, r) -> str:
+    return "-" if t is None else f"{t:.2f} m, {r:.2f}°"
+
+
+def make_table(rows: list[dict]) -> str:
+    """Markdown: one row per scene, one column per model (ours, and the paper's beside it for
+    real 7-Scenes scenes), an average row."""
+    models = sorted({r["model"] for r in rows},
+                    key=lambda m: (MODEL_ORDER.index(m) if m in MODEL_ORDER else 99, m))
+    scenes = sorted({r["scene"] for r in rows})
+    real = {r["scene"] for r in rows if not r["synthetic"]}
+    by = {(r["scene"], r["model"]): r for r in rows}
+    with_paper = [m for m in models if m in PAPER and any(s in PAPER[m] for s in real)]
+    head = ["scene"]
+    for m in models:
+        head.append(f"{LABELS.get(m, m)} (ours)")
+        if m in with_paper:
+            head.append(f"{LABELS.get(m, m)} (paper)")
+    head.append("mean-position baseline")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    sums: dict[str, list] = {h: [] for h in head[1:]}
+    for s in scenes:
+        cells = [s + (" (synthetic)" if s not in real else "")]
+        for m in models:
+            r = by.get((s, m))
+            cells.append(_cell(r and r["median_translation_m"], r and r["median_rotation_deg"]))
+            if r:
+                sums[f"{LABELS.get(m, m)} (ours)"].append((r["median_translation_m"],
+                                                           r["median_rotation_deg"]))
+            if m in with_paper:
+                p = PAPER[m].get(s) if s in real else None
+                cells.append(_cell(*(p or (None, None))))
+                if p:
+                    sums[f"{LABELS.get(m, m)} (paper)"].append(p)
+        base = [by[(s, m)]["baseline_m"] for m in models if (s, m) in by and by[(s, m)]["baseline_m"]]
+        cells.append(f"{base[0]:.2f} m" if base else "-")
+        lines.append("| " + " | ".join(cells) + " |")
+    if len(scenes) > 1:
+        cells = ["**average**"]
+        for h in head[1:-1]:
+            v = sums[h]
+            cells.append(_cell(float(np.mean([a for a, _ in v])), float(np.mean([b for _, b in v])))
+                         if v else "-")
+        cells.append("")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(paths: list[str | Path], out: str | Path) -> Path:
+    """Write report.md, report.csv and report.json into folder `out`; returns report.md."""
+    rows = collect(paths)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md = ("# Median pose errors (translation m, rotation deg) on the test splits\n\n"
+          + make_table(rows)
+          + "\nThe mean-position baseline always predicts the mean training position.\n")
+    atomic_write_text(out / "report.md", md)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "report.csv", buf.getvalue())
+    atomic_write_json(out / "report.json", rows)
+    return out / "report.md"

@@ -1,0 +1,45 @@
+"""One resumable (dataset, model) cell: train into a run folder, evaluate best.pt on the test
+split. Shared by `fusionloc protocol` and `fusionloc study`: a finished cell (its
+eval_test/metrics.json exists) is skipped, an interrupted one resumes from last.pt."""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+from pathlib import Path
+
+from fusionloc.models.checkpoint import CheckpointError, load_checkpoint
+from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+from fusionloc.training.train import TrainConfig, train
+
+log = logging.getLogger("fusionloc.experiments.runs")
+
+
+def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str | Path,
+                       eval_workers: int | None = None) -> dict:
+    """Train `model` on `data` into `run` (resuming), evaluate best.pt on every test frame; returns metrics.
+
+    base.max_val_frames limits validation during training only.
+    """
+    run = Path(run)
+    ev = run / "eval_test"
+    if (ev / "metrics.json").is_file():
+        log.info("%s / %s: done, skipped", Path(data).name, model)
+        return json.loads((ev / "metrics.json").read_text())
+    cfg = copy.deepcopy(base)
+    cfg.data, cfg.model, cfg.out = str(data), model, str(run)
+    cfg.resume = False
+    if (run / "last.pt").is_file():
+        try:
+            last = load_checkpoint(run / "last.pt", expect_model=model)
+        except CheckpointError as e:
+            raise ValueError(f"{e}; delete {run} to start this run again") from None
+        if int(last["epoch"]) + 1 < cfg.epochs:
+            cfg.resume = True
+            train(cfg)
+    else:
+        train(cfg)
+    return evaluate(EvalConfig(data=str(data), checkpoint=str(run / "best.pt"), split="test", out=str(ev),
+                               device=base.device, workers=base.workers if eval_workers is None else eval_workers,
+                               progress=base.progress))

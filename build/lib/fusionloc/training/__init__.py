@@ -1,0 +1,1 @@
+"""Training: the training loop, single process or under torchrun (`train`)."""

@@ -1,0 +1,90 @@
+"""simloc render: synthetic RGB-D sequences in the 7-Scenes layout."""
+
+from __future__ import annotations
+
+from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
+from simloc.errors import SimlocError
+from simloc.render.job import RIGS, RenderConfig, render_dataset
+from simloc.sensors import sensor_names
+from simloc.sensors.spec import parse_sensor_params
+from simloc.render.sim7 import SIM7_NAME, render_sim7
+
+NAME = "render"
+ORDER = 10
+HELP = "render a synthetic RGB-D dataset in the 7-Scenes layout"
+DESCRIPTION = (
+    "Render sequences of a scene along handheld-like trajectories and write them in the 7-Scenes layout. "
+    "--frames is the total over all sequences; --sequences K sequences are made, --test-sequences M of "
+    "them are listed in TestSplit.txt (default: the scene's split, 6 sequences with 2 for testing for room)."
+)
+
+
+def _shard(text: str):
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise SimlocError(f"--shard expects I/N such as 2/4, got {text!r}") from None
+    return i, n
+
+
+def add_arguments(p):
+    p.add_argument("--scene", default="room",
+                   help="shipped scene name (see `simloc scenes`), sim7 (all seven sim-* scenes into --out/<scene>), "
+                        "or a path to a .toml scene file or a mesh file (.obj .ply .glb .gltf .off .stl)")
+    p.add_argument("--frames", type=int, default=None, help="total frames over all sequences (default: the scene's)")
+    p.add_argument("--out", default=None, help="output folder (default: data/<scene>)")
+    p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
+    p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
+                   help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
+    p.add_argument("--seed", type=int, default=0, help="seed of trajectories and sensor noise")
+    p.add_argument("--sequences", type=int, default=None, help="number of sequences in all (default: the scene's)")
+    p.add_argument("--test-sequences", type=int, default=None, help="how many of them go to TestSplit.txt")
+    p.add_argument("--width", type=int, default=640, help="image width, px")
+    p.add_argument("--height", type=int, default=480, help="image height, px")
+    p.add_argument("--focal", type=float, default=None,
+                   help="depth camera focal length, px (default 585 at 640 px width, scaled with --width)")
+    p.add_argument("--rig", choices=RIGS, default="registered",
+                   help="registered: one camera for colour and depth; "
+                        "7scenes: colour from an f=525 camera 2.5 cm beside the depth camera")
+    p.add_argument("--workers", type=int, default=0, help="render processes (0 = one per core)")
+    p.add_argument("--shard", type=str, default="1/1", help="render only share I of N of the sequences")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset in --out")
+    p.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                   help="headless GL platform (default: $PYOPENGL_PLATFORM, else osmesa)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--trajectory", action="append", default=None, metavar="PATH",
+                   help="render along given poses instead of planning (repeatable, one sequence each): a 7-Scenes "
+                        "sequence folder of frame-XXXXXX.pose.txt files, a 7-Scenes scene folder (all its seq-XX), "
+                        "or a TUM file 'timestamp tx ty tz qx qy qz qw'; --frames is then not needed")
+    p.add_argument("--trajectory-align", action="store_true",
+                   help="move the given poses (all with one rigid transform) upright into the scene's camera volume: "
+                        "the cameras' up -> z, centred in the volume; the written poses are then the moved ones")
+    add_mesh_arguments(p)
+
+
+def run(args) -> int:
+    if args.resume and args.force:
+        raise SimlocError("--resume and --force exclude each other")
+    if args.trajectory_align and not args.trajectory:
+        raise SimlocError("--trajectory-align needs --trajectory")
+    cfg = RenderConfig(
+        scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
+        sensor_params=parse_sensor_params(args.sensor_param), seed=args.seed, sequences=args.sequences,
+        test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
+        workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
+        rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
+        trajectory_align=args.trajectory_align,
+    )
+    if args.scene == SIM7_NAME:
+        for s in render_sim7(cfg):
+            print(f"wrote {s['out']}: {s['rendered']} frames rendered"
+                  + (f", {s['skipped']} already there" if s["skipped"] else "")
+                  + (f" in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s)" if s["rendered"] else ""))
+        return 0
+    cfg.mesh_options = mesh_options_from_args(args)
+    s = render_dataset(cfg)
+    print(f"wrote {s['out']}: {s['rendered']} frames rendered"
+          + (f", {s['skipped']} already there" if s["skipped"] else "")
+          + (f" in {s['seconds']:.1f} s ({s['fps']:.1f} frames/s, {s['workers']} workers)" if s["rendered"] else ""))
+    return 0

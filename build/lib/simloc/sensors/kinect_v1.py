@@ -1,0 +1,418 @@
+"""Kinect v1 (structured light) depth: a pure numerical core `simulate` and the registered
+`kinect_v1` sensor, whose colour side is `simloc.sensors.color_camera`.
+
+Effects, in the order they are applied, each switchable by name (`off=("shadows",)`) and
+each with its source (DESIGN.md §4):
+
+- ``lateral``: per-pixel shift of the sampling position, Gaussian with Nguyen et al. (2012)'s
+  lateral sigma_L = 0.8 + 0.035 theta / (pi/2 - theta) px, spatially correlated over the
+  correlation window, nearest-neighbour (integer) resampling as in ICL-NUIM (which uses 1/3 px)
+  and simkinect (0.5 px, bilinear). Makes edges ragged; scaled by `noise_scale`.
+- ``shadows``: IR shadow. The projector sits `baseline_m` to the right (+x) of the IR camera
+  (BlenSor, render_kinect); a pixel is shadowed when a nearer surface blocks its projector ray,
+  found from the depth map itself: along each row, pixel u with disparity d(u) = fx b / z is
+  shadowed when some u' > u has u' - d(u') < u - d(u). Shadows therefore fall on the left of
+  foreground edges, fx b (1/z_fg - 1/z_bg) px wide.
+- ``window``: the stereo correlation window (simkinect's 9x9 filter; Kinect's block matcher) at
+  depth discontinuities: where a pixel's disparity differs from the median of its `window_px`
+  window (3 or 5) by more than half an edge jump, it takes the median, i.e. the side (near or
+  far) that covers most of the window. Corners round off and structures thinner than about half
+  the window vanish, as in real frames.
+- ``noise``: random disparity error. Its standard deviation in depth is Nguyen et al.'s axial
+  model sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 + 0.0001/sqrt(z) theta^2/(pi/2 - theta)^2 m
+  (Khoshelham & Oude Elberink 2012: 1.425e-3 z^2), less the part that quantisation already
+  contributes (step^2 / 12), so that the total error matches the measured figure. Added in
+  inverse depth (disparity), correlated over `noise_cell_px` pixels (the correlation window;
+  6 px makes 12-px planar patches as noisy as in the real TUM and NYU frames, see
+  `simloc calibrate`); scaled by `noise_scale`.
+- ``quantisation``: disparity rounded to 1/`subpixel` px with f = `ir_focal_px`, b = `baseline_m`
+  (Khoshelham & Oude Elberink: 1/8 px, one step = 2.85e-3 z^2 m; simkinect and ICL-NUIM's 35130
+  quantiser). Uniform steps in 1/z.
+- ``edges``: no depth at depth discontinuities (the correlation window straddles a jump of more
+  than `edge_jump_px` of disparity): the pixels on both sides, and with probability
+  `edge_ragged_prob * noise_scale` one more pixel (ragged holes, as in real frames).
+- ``grazing``: no depth where the angle between the viewing ray and the surface normal reaches
+  `grazing_max_deg` (ICL-NUIM drops theta >= ~82 deg).
+- ``range``: no depth outside [min_depth, max_depth]: 0.8-4.0 m, near mode 0.4-3.0 m
+  (Kinect for Windows).
+- ``materials``: no depth on pixels flagged IR-absorbing or specular by the scene.
+- ``right_columns``: the `right_columns` right-most columns are 0 (real 7-Scenes depth).
+
+`noise_scale` scales the stochastic parts (lateral shift, disparity noise, ragged edges):
+0 = deterministic, 1 = Kinect v1, above 1 worse. With every effect off the output is the input.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import asdict, dataclass, fields, replace
+
+import cv2
+import numpy as np
+
+from simloc.sensors.base import (
+    FLAG_IR_ABSORBING,
+    FLAG_SPECULAR,
+    SENSORS,
+    FrameContext,
+    SensorModel,
+)
+from simloc.sensors.noise import byte_normal, correlated_normal, upsample, upsample_gain
+
+DEPTH_EFFECTS = (
+    "lateral",
+    "shadows",
+    "window",
+    "noise",
+    "quantisation",
+    "edges",
+    "grazing",
+    "range",
+    "materials",
+    "right_columns",
+)
+
+# Random stream ids (frame_rng's `stream`) used by simloc for this sensor.
+DEGRADE_STREAM = 31
+
+
+@dataclass(frozen=True)
+class KinectV1Params:
+    """Parameters of the Kinect v1 depth model (see the module docstring for each effect)."""
+
+    noise_scale: float = 1.0
+    near_mode: bool = False
+    min_depth: float | None = None  # metres; None: 0.8 (near mode 0.4)
+    max_depth: float | None = None  # metres; None: 4.0 (near mode 3.0)
+    off: tuple[str, ...] = ()  # names from DEPTH_EFFECTS (or colour effects) switched off
+    baseline_m: float = 0.075  # IR projector to IR camera, projector at +x
+    ir_focal_px: float = 585.0  # focal length of the physical IR camera (quantiser)
+    subpixel: int = 8  # disparity resolution 1/subpixel px
+    lateral_sigma_px: float = 0.8  # Nguyen et al. 2012, at theta = 0
+    lateral_angle_coef: float = 0.035  # Nguyen et al. 2012
+    noise_cell_px: int = 6  # correlation length (px) of the disparity noise and the shift
+    window_px: int = 5  # correlation window used at discontinuities (odd)
+    edge_jump_px: float = 1.5  # disparity jump (px) inside a 3x3 window that breaks matching
+    edge_ragged_prob: float = 0.5  # chance that a pixel next to an edge hole is also lost
+    grazing_max_deg: float = 82.0
+    right_columns: int = 8
+
+    def __post_init__(self):
+        object.__setattr__(self, "off", tuple(self.off))
+        if self.noise_scale < 0:
+            raise ValueError(f"kinect_v1: noise_scale must be >= 0, got {self.noise_scale}")
+        if self.window_px not in (1, 3, 5):
+            raise ValueError(f"kinect_v1: window_px must be 1, 3 or 5, got {self.window_px}")
+        if self.noise_cell_px < 1:
+            raise ValueError(f"kinect_v1: noise_cell_px must be >= 1, got {self.noise_cell_px}")
+        if self.subpixel < 1 or self.baseline_m <= 0 or self.ir_focal_px <= 0:
+            raise ValueError("kinect_v1: subpixel, baseline_m and ir_focal_px must be positive")
+        lo, hi = self.depth_range()
+        if not 0 <= lo < hi:
+            raise ValueError(f"kinect_v1: need 0 <= min_depth < max_depth, got {lo}, {hi}")
+
+    def depth_range(self) -> tuple[float, float]:
+        lo = self.min_depth if self.min_depth is not None else (0.4 if self.near_mode else 0.8)
+        hi = self.max_depth if self.max_depth is not None else (3.0 if self.near_mode else 4.0)
+        return float(lo), float(hi)
+
+    def on(self, effect: str) -> bool:
+        return effect not in self.off
+
+    def quantisation_step_m(self, z_m):
+        """Depth step of one disparity level at depth z: z^2 / (subpixel f b) metres."""
+        return np.asarray(z_m, dtype=np.float64) ** 2 / (self.subpixel * self.ir_focal_px * self.baseline_m)
+
+
+def nguyen_axial_sigma(z_m, theta_rad=0.0):
+    """Nguyen, Izadi & Lovell (2012) axial noise sigma_z(z, theta) in metres."""
+    z = np.asarray(z_m, dtype=np.float64)
+    th = np.asarray(theta_rad, dtype=np.float64)
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2 + 0.0001 / np.sqrt(z) * th**2 / (np.pi / 2 - th) ** 2
+
+
+def khoshelham_sigma(z_m):
+    """Khoshelham & Oude Elberink (2012) random depth error 1.425e-3 z^2 metres."""
+    return 1.425e-3 * np.asarray(z_m, dtype=np.float64) ** 2
+
+
+def shadow_width_px(fx: float, baseline_m: float, z_fg: float, z_bg: float) -> float:
+    """Predicted IR shadow width next to a foreground edge, pixels."""
+    return fx * baseline_m * (1.0 / z_fg - 1.0 / z_bg)
+
+
+# ---------------------------------------------------------------- helpers
+
+@functools.lru_cache(maxsize=8)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    u, v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    return u, v
+
+
+@functools.lru_cache(maxsize=8)
+def _pixel_grid2(h: int, w: int) -> np.ndarray:
+    """(H, W, 2) float32 (u, v) per pixel, a map for cv2.remap."""
+    u, v = _pixel_grid(h, w)
+    return np.ascontiguousarray(np.stack([u, v], axis=-1))
+
+
+@functools.lru_cache(maxsize=8)
+def _mean_gain(cell: int) -> float:
+    """Mean over positions of the std restoring factor of `upsample` (interior of the image)."""
+    return float(upsample_gain(8 * cell, 8 * cell, cell)[cell:-cell, cell:-cell].mean())
+
+
+@functools.lru_cache(maxsize=8)
+def _rays(h: int, w: int, fx: float, fy: float, cx: float, cy: float):
+    u, v = _pixel_grid(h, w)
+    rx = (u - np.float32(cx)) / np.float32(fx)
+    ry = (v - np.float32(cy)) / np.float32(fy)
+    rnorm = np.sqrt(rx * rx + ry * ry + np.float32(1.0))
+    return rx, ry, rnorm
+
+
+def _slope(z: np.ndarray, axis: int) -> np.ndarray:
+    """One-sided difference of smaller magnitude (does not straddle discontinuities or holes)."""
+    if z.shape[axis] < 2:
+        return np.zeros_like(z)
+    d = np.diff(z, axis=axis)
+    if axis == 1:
+        a, b = d[:, :-1], d[:, 1:]
+        inner = np.where(np.abs(a) < np.abs(b), a, b)
+        return np.concatenate([d[:, :1], inner, d[:, -1:]], axis=1)
+    a, b = d[:-1], d[1:]
+    inner = np.where(np.abs(a) < np.abs(b), a, b)
+    return np.concatenate([d[:1], inner, d[-1:]], axis=0)
+
+
+def incidence_cos(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W) float32 cos of the angle between the viewing ray and the surface normal.
+
+    depth_m: (H, W) float32 metres, 0 = invalid (cos 0 there). For P = z (rx, ry, 1):
+    n ~ (-z_u, -z_v, rx z_u + ry z_v + z/f) and n . r = z/f. Slopes are one-sided, so
+    depth discontinuities do not count as grazing surfaces.
+    """
+    h, w = depth_m.shape
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    rx, ry, rnorm = _rays(h, w, fx, fy, cx, cy)
+    z = depth_m.astype(np.float32, copy=False)
+    zu = _slope(z, 1)
+    zv = _slope(z, 0) * np.float32(fx / fy)
+    zf = z / np.float32(fx)
+    nz = rx * zu + ry * zv + zf
+    nn = np.sqrt(zu * zu + zv * zv + nz * nz) * rnorm
+    c = np.divide(zf, nn, out=np.zeros_like(zf), where=nn > 0)
+    return np.clip(c, 0.0, 1.0)
+
+
+def shadow_mask(depth_m: np.ndarray, fx: float, baseline_m: float) -> np.ndarray:
+    """(H, W) bool: valid pixels the projector at +baseline_m (x) cannot see.
+
+    Pixel u is shadowed when min over u' > u of (u' - d(u')) < u - d(u), d = fx b / z.
+    Pixels with depth 0 never occlude (they have d = 0).
+    """
+    z = np.asarray(depth_m, dtype=np.float32)
+    inv = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=z > 0)
+    return _shadows_from_inv(inv, fx * baseline_m)
+
+
+def _shadows_from_inv(inv: np.ndarray, fb: float) -> np.ndarray:
+    h, w = inv.shape
+    u, _ = _pixel_grid(h, w)
+    p = u - np.float32(fb) * inv
+    reach = int(np.ceil(fb * float(inv.max()))) + 2  # no occluder lies further right than this
+    # m[:, u] = min(p[:, u : u + span]), the span doubling until it covers `reach`. In place:
+    # m[u] is written before m[u + span] is, and is read no more in this step.
+    m = p.copy()
+    span = 1
+    while span < reach and span < w:
+        cv2.min(m[:, :-span], m[:, span:], dst=m[:, :-span])
+        span *= 2
+    out = np.zeros((h, w), dtype=bool)
+    np.less(m[:, 1:], p[:, :-1] - np.float32(1e-3), out=out[:, :-1])
+    out &= inv > 0
+    return out
+
+
+# ---------------------------------------------------------------- the core
+
+def simulate(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    params: KinectV1Params,
+    rng: np.random.Generator,
+    material_flags: np.ndarray | None = None,
+) -> np.ndarray:
+    """Kinect v1 depth from ideal depth.
+
+    depth_m: (H, W) float metres along the optical axis, 0 = nothing hit.
+    K: (3, 3) intrinsics of the depth camera, pixels.
+    material_flags: (H, W) uint8 bitmask of FLAG_* or None.
+    Returns (H, W) float32 metres, 0 = invalid. Same rng state, same output.
+    """
+    z0 = np.asarray(depth_m)
+    if z0.ndim != 2:
+        raise ValueError(f"kinect_v1: depth must be (H, W), got shape {z0.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"kinect_v1: K must be 3x3 with positive focal lengths, got {K.tolist()}")
+    if material_flags is not None and np.shape(material_flags) != z0.shape:
+        raise ValueError(
+            f"kinect_v1: material_flags shape {np.shape(material_flags)} != depth shape {z0.shape}"
+        )
+    p = params
+    h, w = z0.shape
+    fx = float(K[0, 0])
+    fb = fx * p.baseline_m  # image-geometry disparity (px) per inverse metre
+    s = float(p.noise_scale)
+    f32 = np.float32
+    z = np.fmax(np.asarray(z0, dtype=np.float32), f32(0.0))  # NaN and <= 0: nothing hit
+    if not np.isfinite(z.max(initial=0.0)):
+        z[~np.isfinite(z)] = 0.0
+    flags = None if material_flags is None else np.asarray(material_flags, dtype=np.uint8)
+    if flags is not None and (not p.on("materials") or not flags.any()):
+        flags = None  # nothing to mask: skip resampling the flags
+    lateral = p.on("lateral") and s > 0 and p.lateral_sigma_px > 0
+    noise = p.on("noise") and s > 0
+    quant = p.on("quantisation")
+    if not (lateral or noise or quant or p.on("shadows") or p.on("window") or p.on("edges")):
+        out = z  # only masks remain
+        invalid = z <= 0
+        cos_t = incidence_cos(z, K) if p.on("grazing") else None
+    else:
+        out = None
+    c = p.noise_cell_px
+
+    if out is None:
+        # angle-dependent quantities on the coarse grid of the noise fields
+        zc = z[::c, ::c]
+        Kc = K.copy()
+        Kc[:2] /= c
+        cos_c = incidence_cos(zc, Kc)
+        cos_t = upsample(cos_c, h, w, c) if p.on("grazing") else None
+        theta = np.arccos(np.maximum(cos_c, f32(np.cos(np.radians(85.0)))))
+        tan_like = theta / (f32(np.pi / 2) - theta)  # theta / (pi/2 - theta)
+
+        inv = np.divide(f32(1.0), z, out=np.zeros_like(z), where=z > 0)
+        if lateral:  # shift where each pixel samples the scene
+            sig = f32(s) * (f32(p.lateral_sigma_px) + f32(p.lateral_angle_coef) * tan_like)
+            sig *= f32(_mean_gain(c))  # upsampling loses variance: restored on average
+            shift = byte_normal(sig.shape + (2,), rng)
+            shift[..., 0] *= sig
+            shift[..., 1] *= sig
+            mxy = upsample(shift, h, w, c)  # one 2-channel map for cv2.remap
+            mxy += _pixel_grid2(h, w)
+            inv = cv2.remap(inv, mxy, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+            if flags is not None:
+                flags = cv2.remap(flags, mxy, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        valid = inv > 0
+        invalid = ~valid
+        if p.on("shadows"):
+            invalid |= _shadows_from_inv(inv, fb)
+        jump_inv = f32(p.edge_jump_px / fb)
+        if p.on("window") and p.window_px > 1:
+            med = cv2.medianBlur(inv, p.window_px)
+            inv = np.where(np.abs(inv - med) > f32(0.5) * jump_inv, med, inv)
+            valid = inv > 0
+            invalid |= ~valid
+        if p.on("edges"):
+            k3 = np.ones((3, 3), np.uint8)
+            mx3 = cv2.dilate(inv, k3)
+            mn3 = cv2.erode(inv, k3)
+            # a jump between valid pixels (windows that touch a hole are left to the hole)
+            jump = (mx3 - mn3 > jump_inv) & (mn3 > 0)
+            invalid |= jump
+            if s > 0 and p.edge_ragged_prob > 0:
+                ring = cv2.dilate(jump.view(np.uint8), k3).view(bool) & ~invalid
+                idx = np.flatnonzero(ring)
+                drop = rng.random(idx.size) < min(1.0, p.edge_ragged_prob * s)
+                invalid.flat[idx[drop]] = True
+        step_inv = 1.0 / (p.subpixel * p.ir_focal_px * p.baseline_m)
+        if noise:  # Nguyen's sigma_z, as a standard deviation of inverse depth
+            zz = np.where(zc > 0, zc, f32(1.0))
+            sig_z = (f32(0.0012) + f32(0.0019) * (zz - f32(0.4)) ** 2
+                     + f32(0.0001) / np.sqrt(zz) * tan_like * tan_like)
+            z2 = zz * zz
+            if quant:  # quantisation supplies step^2 / 12 of the measured variance
+                q = z2 * f32(step_inv)
+                sig_z = np.sqrt(np.maximum(sig_z * sig_z - q * q / f32(12.0), f32(0.0)))
+            inv += correlated_normal((h, w), c, rng, f32(s) * sig_z / z2)
+        if quant:
+            inv = np.rint(inv * f32(1.0 / step_inv)) * f32(step_inv)
+        valid = inv > 0
+        invalid |= ~valid
+        out = np.divide(f32(1.0), inv, out=np.zeros_like(inv), where=valid)
+
+    if p.on("grazing"):
+        invalid |= cos_t < f32(np.cos(np.radians(p.grazing_max_deg)))
+    if p.on("range"):
+        lo, hi = p.depth_range()
+        invalid |= (out < f32(lo)) | (out > f32(hi))
+    if p.on("materials") and flags is not None:
+        invalid |= (flags & (FLAG_IR_ABSORBING | FLAG_SPECULAR)) != 0
+    if p.on("right_columns") and p.right_columns > 0:
+        invalid[:, max(0, w - p.right_columns):] = True
+    return np.where(invalid, f32(0.0), out).astype(np.float32, copy=False)
+
+
+# ---------------------------------------------------------------- the sensor
+
+def _split_params(kwargs: dict):
+    from simloc.sensors.color_camera import COLOR_EFFECTS, ColorParams
+
+    depth_names = {f.name for f in fields(KinectV1Params)}
+    color_names = {f.name for f in fields(ColorParams)} - {"off"}
+    unknown = set(kwargs) - depth_names - color_names
+    if unknown:
+        raise ValueError(
+            f"kinect_v1: unknown parameter(s) {sorted(unknown)}; known: "
+            f"{sorted(depth_names | color_names)}"
+        )
+    off = tuple(kwargs.get("off", ()) or ())
+    if isinstance(kwargs.get("off"), str):
+        off = tuple(x for x in kwargs["off"].split(",") if x)
+    bad = [e for e in off if e not in DEPTH_EFFECTS and e not in COLOR_EFFECTS]
+    if bad:
+        raise ValueError(
+            f"kinect_v1: unknown effect(s) {bad}; depth effects: {', '.join(DEPTH_EFFECTS)}; "
+            f"colour effects: {', '.join(COLOR_EFFECTS)}"
+        )
+    dp = KinectV1Params(**{k: v for k, v in kwargs.items() if k in depth_names and k != "off"},
+                        off=tuple(e for e in off if e in DEPTH_EFFECTS))
+    cp = ColorParams(**{k: v for k, v in kwargs.items() if k in color_names},
+                     off=tuple(e for e in off if e in COLOR_EFFECTS))
+    return dp, cp
+
+
+@SENSORS.register("kinect_v1")
+class KinectV1Sensor(SensorModel):
+    """Microsoft Kinect v1: structured-light depth (`simulate`) and its RGB camera
+    (`simloc.sensors.color_camera.simulate_color`). Parameters: the fields of KinectV1Params
+    and ColorParams; `off` lists effects to switch off (depth and colour names)."""
+
+    name = "kinect_v1"
+
+    def __init__(self, **kwargs):
+        self.depth_params, self.color_params = _split_params(kwargs)
+
+    def params(self) -> dict:
+        d = asdict(self.depth_params)
+        c = asdict(self.color_params)
+        d["off"] = list(self.depth_params.off) + list(self.color_params.off)
+        c.pop("off")
+        d.update(c)
+        return d
+
+    def depth(self, depth_m: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
+        return simulate(depth_m, ctx.K_depth, self.depth_params, rng, ctx.material_flags)
+
+    def color(self, rgb: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
+        from simloc.sensors.color_camera import simulate_color
+
+        return simulate_color(rgb, ctx, self.color_params, rng)
+
+
+def with_effects_off(params: KinectV1Params, *effects: str) -> KinectV1Params:
+    """A copy of `params` with `effects` switched off as well."""
+    return replace(params, off=tuple(dict.fromkeys(params.off + tuple(effects))))
+

@@ -1,0 +1,231 @@
+"""The 7-Scenes dataset reader: splits, frame lists, poses, colour and depth, intrinsics.
+
+Reads the real Microsoft 7-Scenes and simloc's output the same way (DESIGN §3). Pose files
+may be tab- (with a trailing tab), comma- or space-separated, with CRLF and 3-digit
+exponents; depth PNGs are uint16 millimetres with 0 and 65535 both invalid. Intrinsics come
+from `camera.json` when present, else the 7-Scenes defaults (depth f = 585, colour f = 525,
+depth not registered to colour). A missing or corrupt file raises `DatasetFormatError`
+naming it; with `skip_bad=True` bad frames are dropped (or replaced at read time) with a
+logged warning instead.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from simloc.format import (
+    CameraRig,
+    DatasetFormatError,
+    read_camera_json,
+    read_color,
+    read_depth_png,
+    read_pose,
+    read_split,
+    sequence_dir_name,
+)
+
+log = logging.getLogger("fusionloc.data.reader")
+
+SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
+_FRAME_POSE = re.compile(r"^frame-(\d{6})\.pose\.txt$")
+COLOR_SUFFIXES = (".color.png", ".color.jpg")
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """Where one frame lives: sequence number, frame index and the file stem (no suffix)."""
+
+    sequence: int
+    index: int
+    stem: Path  # .../seq-01/frame-000000
+
+    @property
+    def name(self) -> str:
+        return f"{sequence_dir_name(self.sequence)}/{self.stem.name}"
+
+    @property
+    def pose_path(self) -> Path:
+        return self.stem.with_name(self.stem.name + ".pose.txt")
+
+    @property
+    def depth_path(self) -> Path:
+        return self.stem.with_name(self.stem.name + ".depth.png")
+
+    @property
+    def color_path(self) -> Path:
+        for suf in COLOR_SUFFIXES:
+            p = self.stem.with_name(self.stem.name + suf)
+            if p.is_file():
+                return p
+        return self.stem.with_name(self.stem.name + COLOR_SUFFIXES[0])
+
+
+@dataclass
+class Frame:
+    """One decoded frame. color: (H, W, 3) uint8 RGB; depth: (H, W) float32 metres,
+    0 = invalid; T_world_cam: (4, 4) float64 camera-to-world (the depth camera)."""
+
+    ref: FrameRef
+    color: np.ndarray | None
+    depth: np.ndarray | None
+    T_world_cam: np.ndarray
+
+
+def read_rig(root: str | Path) -> CameraRig:
+    """camera.json of a scene folder, or the 7-Scenes defaults when there is none."""
+    path = Path(root) / "camera.json"
+    if path.is_file():
+        return read_camera_json(path)
+    return CameraRig.seven_scenes_default()
+
+
+def split_sequences(root: str | Path, split: str) -> list[int]:
+    """Sequence numbers of `split` ('train', 'test' or 'all' = both) of a scene folder."""
+    root = Path(root)
+    if split == "all":
+        return sorted(set(split_sequences(root, "train")) | set(split_sequences(root, "test")))
+    if split not in SPLIT_FILES:
+        raise ValueError(f"unknown split {split!r}; expected one of train, test, all")
+    path = root / SPLIT_FILES[split]
+    if not path.is_file():
+        raise DatasetFormatError(
+            f"{path}: split file not found; the dataset at {root} has no '{split}' split"
+        )
+    return read_split(path)
+
+
+def list_sequence_frames(seq_dir: Path, sequence: int, skip_bad: bool = False) -> list[FrameRef]:
+    """Frames of one sequence folder, checked to be contiguous from frame-000000 and to have
+    colour and depth files beside each pose file."""
+    if not seq_dir.is_dir():
+        raise DatasetFormatError(f"{seq_dir}: sequence folder not found")
+    indices = sorted(
+        int(m.group(1)) for p in seq_dir.iterdir() if (m := _FRAME_POSE.match(p.name))
+    )
+    if not indices:
+        raise DatasetFormatError(f"{seq_dir}: no frame-XXXXXX.pose.txt files")
+    refs = []
+    present = set(indices)
+    for i in range(indices[-1] + 1):
+        ref = FrameRef(sequence, i, seq_dir / f"frame-{i:06d}")
+        problem = None
+        if i not in present:
+            problem = f"{ref.pose_path}: pose file not found (frames must be contiguous from 0)"
+        elif not ref.depth_path.is_file():
+            problem = f"{ref.depth_path}: depth image not found"
+        elif not ref.color_path.is_file():
+            problem = f"{ref.color_path}: colour image not found"
+        if problem:
+            if not skip_bad:
+                raise DatasetFormatError(problem)
+            log.warning("skipping frame: %s", problem)
+            continue
+        refs.append(ref)
+    return refs
+
+
+class SevenScenesReader:
+    """Frames of one scene folder and split, with all poses read up front.
+
+    root: scene folder (TrainSplit.txt, TestSplit.txt, seq-XX/...). split: 'train', 'test'
+    or 'all'. `load_color` / `load_depth` choose what `read(i)` decodes.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        split: str = "train",
+        skip_bad: bool = False,
+        load_color: bool = True,
+        load_depth: bool = True,
+        max_frames: int | None = None,
+    ):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise DatasetFormatError(f"{self.root}: dataset folder not found")
+        self.split = split
+        self.skip_bad = skip_bad
+        self.load_color = load_color
+        self.load_depth = load_depth
+        self.rig = read_rig(self.root)
+        self.sequences = split_sequences(self.root, split)
+        refs: list[FrameRef] = []
+        for s in self.sequences:
+            refs += list_sequence_frames(self.root / sequence_dir_name(s), s, skip_bad)
+        poses = []
+        kept = []
+        for ref in refs:
+            try:
+                poses.append(read_pose(ref.pose_path))
+                kept.append(ref)
+            except DatasetFormatError as e:
+                if not skip_bad:
+                    raise
+                log.warning("skipping frame: %s", e)
+        if max_frames is not None and max_frames < len(kept):
+            # evenly spaced subset, deterministic
+            sel = np.linspace(0, len(kept) - 1, max_frames).round().astype(int)
+            kept = [kept[i] for i in sel]
+            poses = [poses[i] for i in sel]
+        if not kept:
+            raise DatasetFormatError(f"{self.root}: split '{split}' has no readable frame")
+        self.frames = kept
+        self.poses = np.stack(poses)  # (N, 4, 4) T_world_cam
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def subset(self, indices: list[int]) -> SevenScenesReader:
+        """A reader over frames `indices` of this one (same root, rig and options)."""
+        if not indices:
+            raise ValueError("subset of no frame")
+        sub = object.__new__(SevenScenesReader)
+        sub.__dict__.update(self.__dict__)
+        sub.frames = [self.frames[i] for i in indices]
+        sub.poses = self.poses[list(indices)]
+        return sub
+
+    def read(self, i: int) -> Frame:
+        """Decode frame i. Raises DatasetFormatError naming a missing/corrupt file."""
+        ref = self.frames[i]
+        color = read_color(ref.color_path) if self.load_color else None
+        depth = None
+        if self.load_depth:
+            depth = read_depth_png(ref.depth_path, scale=self.rig.depth_scale)
+            if depth.shape != (self.rig.height, self.rig.width):
+                raise DatasetFormatError(
+                    f"{ref.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]}, camera says "
+                    f"{self.rig.width}x{self.rig.height}"
+                )
+        return Frame(ref, color, depth, self.poses[i])
+
+    def read_or_neighbour(self, i: int) -> Frame:
+        """`read(i)`, or with skip_bad the next frame that decodes (logged warning)."""
+        if not self.skip_bad:
+            return self.read(i)
+        for k in range(len(self)):
+            j = (i + k) % len(self)
+            try:
+                return self.read(j)
+            except DatasetFormatError as e:
+                log.warning("bad frame replaced by its neighbour: %s", e)
+        raise DatasetFormatError(f"{self.root}: no frame of split '{self.split}' decodes")
+
+
+def find_scenes(root: str | Path) -> list[Path]:
+    """Scene folders under `root` (those holding a TrainSplit.txt), sorted by name; `root`
+    itself when it is a scene."""
+    root = Path(root)
+    if (root / "TrainSplit.txt").is_file():
+        return [root]
+    if not root.is_dir():
+        raise DatasetFormatError(f"{root}: folder not found")
+    scenes = sorted(p for p in root.iterdir() if (p / "TrainSplit.txt").is_file())
+    if not scenes:
+        raise DatasetFormatError(f"{root}: no scene folder (with TrainSplit.txt) found")
+    return scenes

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, `fusionloc eval`, reports, plots and single-frame prediction."""

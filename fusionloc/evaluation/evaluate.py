@@ -1,0 +1,105 @@
+"""`fusionloc eval`: run a checkpoint over a split and write predictions.csv, metrics.json
+and the figures (error CDFs, top view of trajectories, errors along the sequence).
+
+Everything needed to rebuild the model comes from the checkpoint; the data pipeline runs
+in test mode (centre crop, point sampling seeded as in `fusionloc predict`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusionloc.data.dataset import PoseDataset
+from fusionloc.data.reader import SevenScenesReader
+from fusionloc.evaluation.metrics import summarize_errors, translation_error
+from fusionloc.evaluation.plots import plot_error_cdf, plot_errors_along, plot_trajectories
+from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
+from fusionloc.training.train import predict_dataset, resolve_device
+from simloc.format import atomic_write_json, atomic_write_text
+
+PRED_COLUMNS = ["frame", "sequence", "index",
+                "tx_pred", "ty_pred", "tz_pred", "qw_pred", "qx_pred", "qy_pred", "qz_pred",
+                "tx_true", "ty_true", "tz_true", "qw_true", "qx_true", "qy_true", "qz_true",
+                "translation_error_m", "rotation_error_deg"]
+
+
+@dataclass
+class EvalConfig:
+    data: str
+    checkpoint: str
+    split: str = "test"
+    out: str | None = None
+    device: str = "cpu"
+    batch_size: int = 32
+    workers: int = 2
+    max_frames: int | None = None
+    progress: bool = True
+
+
+def dataset_info(root: Path) -> dict:
+    """Scene name and whether the data is synthetic (simloc writes a manifest.json)."""
+    import json
+
+    manifest = root / "manifest.json"
+    info = {"path": str(root.resolve()), "scene": root.name, "synthetic": manifest.is_file()}
+    if manifest.is_file():
+        try:
+            m = json.loads(manifest.read_text())
+            info["scene"] = str(m.get("scene", root.name))
+            info["sensor"] = m.get("sensor", {}).get("name")
+        except (OSError, ValueError):
+            pass
+    return info
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    """Evaluate and write the files; returns the metrics dict (as in metrics.json)."""
+    ckpt = load_checkpoint(cfg.checkpoint)
+    model = model_from_checkpoint(ckpt, cfg.checkpoint)
+    device = resolve_device(cfg.device)
+    model.to(device)
+    dcfg, norm = configs_from_checkpoint(ckpt)
+    dcfg.cache = False
+    root = Path(cfg.data)
+    reader = SevenScenesReader(root, cfg.split, skip_bad=dcfg.skip_bad, max_frames=cfg.max_frames)
+    ds = PoseDataset(reader, model.inputs, dcfg, norm, train=False, seed=int(ckpt.get("seed", 0)))
+    res = predict_dataset(model, ds, device, cfg.batch_size, cfg.workers, cfg.progress,
+                          desc=f"eval {ckpt['model']}")
+    out = Path(cfg.out) if cfg.out else Path(cfg.checkpoint).parent / f"eval_{cfg.split}"
+    out.mkdir(parents=True, exist_ok=True)
+
+    refs = [reader.frames[i] for i in res["index"]]
+    seqs = np.array([r.sequence for r in refs])
+    fidx = np.array([r.index for r in refs])
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(PRED_COLUMNS)
+    for k, ref in enumerate(refs):
+        w.writerow([ref.name, ref.sequence, ref.index,
+                    *(f"{v:.6f}" for v in res["t_pred"][k]), *(f"{v:.6f}" for v in res["q_pred"][k]),
+                    *(f"{v:.6f}" for v in res["t_true"][k]), *(f"{v:.6f}" for v in res["q_true"][k]),
+                    f"{res['t_err_m'][k]:.6f}", f"{res['r_err_deg'][k]:.4f}"])
+    atomic_write_text(out / "predictions.csv", buf.getvalue())
+
+    metrics = summarize_errors(res["t_err_m"], res["r_err_deg"])
+    baseline = translation_error(res["t_true"], np.tile(np.asarray(norm.mean), (len(refs), 1)))
+    metrics.update({
+        "baseline_mean_position_median_translation_m": float(np.median(baseline)),
+        "model": ckpt["model"],
+        "checkpoint": str(Path(cfg.checkpoint).resolve()),
+        "epoch": int(ckpt.get("epoch", -1)) + 1,
+        "split": cfg.split,
+        "dataset": dataset_info(root),
+        "model_config": ckpt["model_config"],
+    })
+    atomic_write_json(out / "metrics.json", metrics)
+    title = f"{ckpt['model']} on {metrics['dataset']['scene']} ({cfg.split})"
+    plot_error_cdf(res["t_err_m"], res["r_err_deg"], out / "error_cdf.png", title)
+    plot_trajectories(res["t_true"], res["t_pred"], seqs, out / "trajectory_top.png", title)
+    plot_errors_along(res["t_err_m"], res["r_err_deg"], seqs, fidx, out / "errors_along.png", title)
+    return metrics

@@ -1,0 +1,73 @@
+"""Checkpoints: everything needed to rebuild a model and map its outputs back to the
+dataset's world frame (model name, model and data configs, pose normalisation), plus the
+training state for --resume. Written atomically, read with torch.load(weights_only=True).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+
+import torch
+
+from fusionloc.data.dataset import DataConfig
+from fusionloc.data.poses import PoseNormalization
+from fusionloc.models import ModelConfig, PoseModel, build_model
+from simloc.format import atomic_write_bytes
+
+FORMAT = "fusionloc-checkpoint-1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, of another format or of another model."""
+
+
+def save_checkpoint(path: str | os.PathLike, ckpt: dict) -> None:
+    """Write `ckpt` (plain types and tensors only) so that `path` is either the old file or
+    the complete new one."""
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, **ckpt}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) -> dict:
+    """Read a checkpoint written by `save_checkpoint` (weights_only=True, onto the CPU).
+    Raises CheckpointError naming the file when it is missing, corrupt, not a fusionloc
+    checkpoint, or (with expect_model) of another model."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise CheckpointError(
+            f"{path}: cannot read checkpoint (corrupt or not a torch file: {type(e).__name__})"
+        ) from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a fusionloc checkpoint (expected format {FORMAT})")
+    for key in ("model", "model_config", "data_config", "normalization", "state_dict"):
+        if key not in ckpt:
+            raise CheckpointError(f"{path}: checkpoint lacks {key!r}")
+    if expect_model is not None and ckpt["model"] != expect_model:
+        raise CheckpointError(
+            f"{path}: checkpoint is of model {ckpt['model']!r}, but {expect_model!r} was asked for"
+        )
+    return ckpt
+
+
+def model_from_checkpoint(ckpt: dict, source: str = "checkpoint") -> PoseModel:
+    """Rebuild the model (no pretrained download: the weights come from the checkpoint)."""
+    cfg = ModelConfig.from_dict(ckpt["model_config"])
+    cfg.pretrained = "none-quiet"
+    model = build_model(ckpt["model"], cfg)
+    try:
+        model.load_state_dict(ckpt["state_dict"])
+    except RuntimeError as e:
+        raise CheckpointError(f"{source}: weights do not fit model {ckpt['model']!r}: {e}") from None
+    return model
+
+
+def configs_from_checkpoint(ckpt: dict) -> tuple[DataConfig, PoseNormalization]:
+    return DataConfig.from_dict(ckpt["data_config"]), PoseNormalization.from_dict(
+        ckpt["normalization"])

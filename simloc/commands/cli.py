@@ -1,0 +1,69 @@
+"""The `simloc` command line: one subcommand per module in `simloc.commands`.
+
+Each command module defines NAME, HELP, `add_arguments(parser)` and `run(args) -> int`.
+Errors that users can cause (`SimlocError`, `ValueError`, `OSError`, ...) end in one
+clear message and exit status 2, never a traceback (set SIMLOC_DEBUG=1 to see one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import pkgutil
+import sys
+
+import simloc
+import simloc.commands
+from simloc.errors import SimlocError
+
+
+def _command_modules():
+    mods = []
+    for info in pkgutil.iter_modules(simloc.commands.__path__):
+        if info.name.startswith("_") or info.name == "cli":
+            continue
+        mods.append(importlib.import_module(f"simloc.commands.{info.name}"))
+    return sorted(mods, key=lambda m: getattr(m, "ORDER", 100))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="simloc",
+        description="Render synthetic RGB-D relocalisation datasets in the 7-Scenes layout.",
+    )
+    parser.add_argument("--version", action="version", version=f"simloc {simloc.__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for mod in _command_modules():
+        p = sub.add_parser(
+            mod.NAME,
+            help=mod.HELP,
+            description=getattr(mod, "DESCRIPTION", mod.HELP),
+            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        )
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("simloc: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except (SimlocError, ValueError, OSError, KeyError) as e:
+        if os.environ.get("SIMLOC_DEBUG"):
+            raise
+        print(f"simloc {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,330 @@
+"""`simloc render`: plan sequences, render them in worker processes, write the dataset.
+
+Every frame depends only on (seed, sequence, frame index), so the output is the same bytes
+whatever the number of workers, the shard or an interruption; `--resume` skips frames whose
+files all exist. Render workers never import torch.
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+import simloc
+from simloc.dataset.writer import clear_dataset, frame_complete, is_empty_dir, write_frame
+from simloc.errors import SimlocError
+from simloc.format import (
+    CameraRig,
+    PinholeIntrinsics,
+    atomic_write_json,
+    sequence_dir_name,
+    write_camera_json,
+    write_split,
+)
+from simloc.geometry import invert_rigid
+from simloc.sensors import get_sensor
+from simloc.sensors.base import FrameContext, frame_rng
+
+CHUNK = 20  # frames per work unit
+RIGS = ("registered", "7scenes")
+
+
+@dataclass
+class RenderConfig:
+    scene: str = "room"
+    frames: int | None = None  # total over all sequences; None = the scene's default
+    out: str | None = None  # default data/<scene>
+    sensor: str = "kinect_v1"
+    sensor_params: dict = field(default_factory=dict)
+    seed: int = 0
+    sequences: int | None = None
+    test_sequences: int | None = None
+    width: int = 640
+    height: int = 480
+    focal: float | None = None  # depth camera focal length, px; default 585 scaled to the width
+    workers: int = 0  # 0 = one per core
+    shard: tuple = (1, 1)
+    resume: bool = False
+    force: bool = False
+    gl: str | None = None
+    fps: float = 30.0
+    rig: str = "registered"
+    progress: bool = True
+    trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
+    trajectory_align: bool = False  # move the given poses into the scene's camera volume, z up
+    mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
+
+
+@dataclass
+class SequencePlan:
+    seq: int  # 1-based
+    frames: int
+    split: str  # "train" | "test"
+
+
+def test_sequence_ids(n: int, m: int) -> list[int]:
+    """m of n sequences, spread evenly and never the first (chess-like: 6, 2 -> [3, 6])."""
+    return sorted({min(n, int((i + 0.5) * n / m + 0.5) + 1) for i in range(m)})
+
+
+def plan_sequences(frames: int, n: int, m: int, test_ids: list[int] | None = None) -> list[SequencePlan]:
+    if n < 2:
+        raise SimlocError(f"--sequences must be at least 2 (one train, one test), got {n}")
+    if not 0 < m < n:
+        raise SimlocError(f"--test-sequences must be between 1 and {n - 1} for {n} sequences, got {m}")
+    if frames <= 0:
+        raise SimlocError(f"--frames must be positive, got {frames}")
+    if frames < n:
+        raise SimlocError(f"--frames {frames} is fewer than the {n} sequences (each needs at least one frame)")
+    test = set(test_ids) if test_ids and len(test_ids) == m and max(test_ids) <= n else set(test_sequence_ids(n, m))
+    base, extra = divmod(frames, n)
+    return [SequencePlan(k, base + (1 if k <= extra else 0), "test" if k in test else "train")
+            for k in range(1, n + 1)]
+
+
+def camera_rig(cfg: RenderConfig) -> CameraRig:
+    s = cfg.width / 640.0
+    f = cfg.focal if cfg.focal else 585.0 * s
+    depth = PinholeIntrinsics(f, f, cfg.width / 2.0, cfg.height / 2.0)
+    if cfg.rig == "registered":
+        return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=depth, registered=True)
+    if cfg.rig == "7scenes":
+        T = np.eye(4)
+        T[:3, 3] = [-0.0256, 0.0001, 0.0020]  # colour <- depth, as kapture registers 7-Scenes
+        color = PinholeIntrinsics(525.0 * s, 525.0 * s, cfg.width / 2.0, cfg.height / 2.0)
+        return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=color,
+                         T_color_depth=T.tolist(), registered=False)
+    raise SimlocError(f"unknown --rig {cfg.rig!r}; choose one of {', '.join(RIGS)}")
+
+
+# ---------------------------------------------------------------- worker side
+
+_W: dict = {}
+
+
+def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, rig_json, out, fps):
+    from simloc.render.renderer import Renderer  # imports pyrender/OpenGL in this process only
+
+    rig = CameraRig.from_json(rig_json)
+    _W.update(
+        renderer=Renderer(geometry, width, height, gl=gl),
+        sensor=get_sensor(sensor_name, **sensor_params),
+        seed=seed, rig=rig, out=Path(out), fps=fps,
+        K_depth=rig.depth.matrix(), K_color=rig.color.matrix(),
+        T_depth_color=invert_rigid(np.asarray(rig.T_color_depth)),
+    )
+
+
+def _render_view(T_world_cam: np.ndarray, K: np.ndarray):
+    """Render another view in this worker: (rgb, ideal depth)."""
+    rgb, depth, _ = _W["renderer"].render(T_world_cam, K)
+    return rgb, depth
+
+
+def _render_chunk(task) -> int:
+    seq, start, poses, prev = task
+    w = _W
+    r, sensor, rig = w["renderer"], w["sensor"], w["rig"]
+    done = 0
+    for i, T in enumerate(poses):
+        index = start + i
+        T_prev = prev if i == 0 else poses[i - 1]
+        rgb, depth_ideal, flags = r.render(T, w["K_depth"])
+        if not rig.registered:
+            rgb, _, _ = r.render(T @ w["T_depth_color"], w["K_color"])
+        ctx = FrameContext(K_depth=w["K_depth"], material_flags=flags, T_world_cam=T,
+                           T_world_cam_prev=T_prev, fps=w["fps"], seed=w["seed"], sequence=seq,
+                           frame_index=index, rgb=rgb if rig.registered else None, render_view=_render_view)
+        depth = sensor.depth(depth_ideal, ctx, frame_rng(w["seed"], seq, index, 0))
+        rgb = sensor.color(rgb, ctx, frame_rng(w["seed"], seq, index, 1))
+        write_frame(w["out"], seq, index, rgb, depth, depth_ideal, flags, T)
+        done += 1
+    return done
+
+
+# ---------------------------------------------------------------- parent side
+
+def _scene_digest(spec) -> str:
+    try:
+        return hashlib.sha256(Path(spec.source).read_bytes()).hexdigest()[:16]
+    except OSError:
+        return ""
+
+
+def _identity(cfg: RenderConfig, spec, plans, rig, sensor) -> dict:
+    """The part of the manifest that must match for --resume to continue a run."""
+    return {
+        "scene": spec.name,
+        "scene_digest": _scene_digest(spec),
+        "sensor": {"name": sensor.name, "params": sensor.params()},
+        "seed": cfg.seed,
+        "width": cfg.width,
+        "height": cfg.height,
+        "fps": cfg.fps,
+        "rig": cfg.rig,
+        "camera": rig.to_json(),
+        "sequences": [p.seq for p in plans],
+        "train_sequences": [p.seq for p in plans if p.split == "train"],
+        "test_sequences": [p.seq for p in plans if p.split == "test"],
+        "frames_per_sequence": {str(p.seq): p.frames for p in plans},
+    }
+
+
+def prepare_output(out: Path, cfg: RenderConfig, identity: dict) -> None:
+    if out.exists() and not out.is_dir():
+        raise SimlocError(f"output {out} exists and is not a folder")
+    if not is_empty_dir(out):
+        if cfg.force:
+            clear_dataset(out)
+        elif cfg.resume:
+            mpath = out / "manifest.json"
+            if not mpath.is_file():
+                raise SimlocError(f"--resume: {out} has no manifest.json, so it was not made by simloc render")
+            try:
+                old = json.loads(mpath.read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise SimlocError(f"--resume: cannot read {mpath} ({e})") from None
+            diff = [k for k in identity if old.get(k) != identity[k]]
+            if diff:
+                raise SimlocError(
+                    f"--resume: {out} was rendered with different settings ({', '.join(diff)}); "
+                    f"use the same options, or --force to replace it"
+                )
+            for tmp in out.glob("seq-*/.*.tmp"):  # leftovers of writes a kill interrupted
+                tmp.unlink()
+        else:
+            raise SimlocError(f"output folder {out} exists and is not empty; use --resume to continue it "
+                              f"or --force to replace it")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".simloc-write-test.tmp"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise SimlocError(f"output folder {out} is not writable ({e.strerror or e})") from None
+
+
+def render_dataset(cfg: RenderConfig) -> dict:
+    """Render a dataset; returns a summary dict (frames rendered, skipped, seconds, fps)."""
+    from simloc.render.trajectory import MotionConfig, plan_sequence
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
+
+    if cfg.width <= 0 or cfg.height <= 0:
+        raise SimlocError(f"--width and --height must be positive, got {cfg.width}x{cfg.height}")
+    i, n = cfg.shard
+    if not 1 <= i <= n:
+        raise SimlocError(f"--shard must be I/N with 1 <= I <= N, got {i}/{n}")
+    sensor = get_sensor(cfg.sensor, **cfg.sensor_params)
+    spec = resolve_scene(cfg.scene, **cfg.mesh_options)
+    replay = None
+    if cfg.trajectory:
+        from simloc.render.trajectory_io import load_replay, replay_plans
+
+        replay = load_replay(cfg.trajectory)
+        plans = replay_plans(replay, cfg, spec)
+        n_seq = len(plans)
+    else:
+        n_seq = cfg.sequences or spec.sequences
+        m_seq = cfg.test_sequences if cfg.test_sequences is not None else min(spec.test_sequences, n_seq - 1)
+        frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
+        default_split = cfg.sequences is None and cfg.test_sequences is None
+        plans = plan_sequences(frames, n_seq, m_seq, getattr(spec, "test_ids", None) if default_split else None)
+    rig = camera_rig(cfg)
+    out = Path(cfg.out or Path("data") / spec.name)
+    identity = json.loads(json.dumps(_identity(cfg, spec, plans, rig, sensor)))  # as stored: tuples -> lists
+    if replay is not None:
+        identity["trajectory_digest"] = hashlib.sha256(
+            b"".join(replay.sequences[p.seq].T_world_cam.tobytes() for p in plans)).hexdigest()[:16]
+        if replay.alignment is not None:
+            identity["trajectory_alignment"] = np.round(replay.alignment, 12).tolist()
+    if cfg.mesh_options:
+        identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
+    prepare_output(out, cfg, identity)
+
+    built = build_scene(spec)
+    mine = [p for p in plans if (p.seq - 1) % n == i - 1]
+    motion = MotionConfig(fps=cfg.fps)
+    tasks = []
+    skipped = 0
+    for p in mine:
+        if replay is not None:
+            T_all = replay.sequences[p.seq].T_world_cam
+        else:
+            T_all = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
+        (out / sequence_dir_name(p.seq)).mkdir(exist_ok=True)
+        for s in range(0, p.frames, CHUNK):
+            e = min(p.frames, s + CHUNK)
+            todo = [k for k in range(s, e) if not frame_complete(out, p.seq, k)]
+            skipped += (e - s) - len(todo)
+            if not todo:
+                continue
+            a = todo[0]
+            prev = T_all[a - 1] if a > 0 else T_all[a]
+            tasks.append((p.seq, a, T_all[a:e], prev))
+
+    manifest = {
+        "format": "7scenes",
+        "simloc_version": simloc.__version__,
+        **identity,
+        "scene_source": str(spec.source),
+        "frames_total": sum(p.frames for p in plans),
+        "shard": f"{i}/{n}" if n > 1 else None,
+        "rendered_sequences": [p.seq for p in mine],
+        "files": {"color": "RGB PNG", "depth": "uint16 PNG, mm, 65535 = invalid",
+                  "depth.ideal": "uint16 PNG, mm, noise-free, 65535 = nothing hit",
+                  "material": "uint8 PNG, bit 1 = IR-absorbing, bit 2 = specular",
+                  "pose": "4x4 camera-to-world (OpenCV camera), depth camera"},
+        "command": "simloc " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("simloc") else None,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "complete": False,
+    }
+    atomic_write_json(out / "manifest.json", manifest)
+    write_split(out / "TrainSplit.txt", identity["train_sequences"])
+    write_split(out / "TestSplit.txt", identity["test_sequences"])
+    write_camera_json(out / "camera.json", rig)
+
+    total = sum(len(t[2]) for t in tasks)
+    workers = cfg.workers or os.cpu_count() or 1
+    workers = max(1, min(workers, len(tasks) or 1))
+    initargs = (built.geometry, cfg.width, cfg.height, cfg.gl, cfg.sensor, cfg.sensor_params, cfg.seed,
+                rig.to_json(), str(out), cfg.fps)
+    t0 = time.perf_counter()
+    bar = tqdm(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0,
+               dynamic_ncols=True)
+    if total:
+        if workers == 1:
+            _worker_init(*initargs)
+            try:
+                for t in tasks:
+                    bar.update(_render_chunk(t))
+            finally:
+                _W["renderer"].close()
+                _W.clear()
+        else:
+            ctx = mp.get_context("spawn")
+            env_backup = os.environ.get("LP_NUM_THREADS")
+            os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per worker process
+            try:
+                with ctx.Pool(workers, initializer=_worker_init, initargs=initargs) as pool:
+                    for k in pool.imap_unordered(_render_chunk, tasks):
+                        bar.update(k)
+            finally:
+                if env_backup is None:
+                    os.environ.pop("LP_NUM_THREADS", None)
+    bar.close()
+    seconds = time.perf_counter() - t0
+    manifest["complete"] = True
+    atomic_write_json(out / "manifest.json", manifest)
+    return {"out": str(out), "rendered": total, "skipped": skipped, "seconds": seconds,
+            "fps": total / seconds if seconds > 0 and total else 0.0, "workers": workers}
