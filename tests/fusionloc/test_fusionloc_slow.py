@@ -15,7 +15,7 @@ import pytest
 from fusionloc.commands.cli import main
 from fusionloc.data.testing import write_box_dataset
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CPU = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "512", "--fusion-dim",
        "512", "--point-net", "small", "--points", "512", "--image-size", "64", "--batch-size",
        "32", "--lr", "1e-3", "--workers", "1", "--cache", "--no-progress"]

@@ -14,7 +14,7 @@ from fusionloc.data.reader import SevenScenesReader, find_scenes, split_sequence
 from fusionloc.data.testing import write_box_dataset
 from simloc.format import DatasetFormatError
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "realdata"
+REAL = Path(__file__).resolve().parents[2].parent / "shared" / "realdata"
 if not REAL.is_dir():
     REAL = Path("/work/shared/realdata")
 
