@@ -7,3 +7,7 @@ class SimlocError(Exception):
 
 class GLUnavailableError(SimlocError):
     """No headless OpenGL platform could be created."""
+
+
+class ParameterError(SimlocError, ValueError):
+    """A parameter value (a sensor parameter, a scene or trajectory setting) outside what is accepted."""

@@ -1,8 +1,8 @@
-"""The `fusionloc` command line: train, eval, report, predict, protocol, demo.
+"""The `fusionloc` command line: train, eval, report, predict, protocol, demo, study.
 
-Errors a user can cause (bad paths, corrupt files, unknown names, --device cuda without a
-GPU, ...) end in one message and exit status 2, never a traceback (FUSIONLOC_DEBUG=1 shows
-one).
+Errors a user can cause (`FusionlocError`; the dataset format's `SimlocError`s for missing or
+corrupt files and unknown names; `OSError`) end in one message and exit status 2
+(FUSIONLOC_DEBUG=1 shows the traceback); anything else is a bug and shows its traceback.
 """
 
 from __future__ import annotations
@@ -15,6 +15,9 @@ import sys
 import warnings
 
 import numpy as np
+
+from fusionloc.errors import FusionlocError
+from simloc.errors import SimlocError
 
 DEFAULTS_NOTE = "defaults are the paper's recipe"
 
@@ -298,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("fusionloc: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError, KeyError, FloatingPointError, RuntimeError) as e:
+    except (FusionlocError, SimlocError, OSError) as e:
         if os.environ.get("FUSIONLOC_DEBUG"):
             raise
         msg = str(e).strip() or type(e).__name__

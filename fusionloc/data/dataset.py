@@ -32,6 +32,7 @@ from fusionloc.data.transforms import (
     resize_shorter,
     to_normalized_tensor,
 )
+from fusionloc.errors import ConfigError
 
 log = logging.getLogger("fusionloc.data.dataset")
 
@@ -80,7 +81,7 @@ class PoseDataset(Dataset):
     ):
         unknown = set(inputs) - set(KNOWN_INPUTS)
         if unknown:
-            raise ValueError(f"unknown inputs {sorted(unknown)}; known: {KNOWN_INPUTS}")
+            raise ConfigError(f"unknown inputs {sorted(unknown)}; known: {KNOWN_INPUTS}")
         self.reader = reader
         self.inputs = tuple(inputs)
         self.cfg = cfg
@@ -150,10 +151,10 @@ def decode_frame(color: np.ndarray | None, depth: np.ndarray | None, rig, inputs
     icfg = cfg.image
     if "image" in inputs:
         if color is None:
-            raise ValueError("the model needs a colour image, got none")
+            raise ConfigError("the model needs a colour image, got none")
         out["image"] = resize_shorter(color, icfg.resize)
     if ("depth_image" in inputs or "points" in inputs) and depth is None:
-        raise ValueError("the model needs a depth image, got none")
+        raise ConfigError("the model needs a depth image, got none")
     if "depth_image" in inputs:
         d = register_depth_to_color(depth, rig) if cfg.register_depth else depth
         out["depth_image"] = resize_shorter(

@@ -16,6 +16,8 @@ import torch
 from kornia.geometry.depth import depth_to_3d_v2
 
 from simloc.format import CameraRig, PinholeIntrinsics
+from fusionloc.errors import ConfigError
+from fusionloc.errors import FusionlocError
 
 log = logging.getLogger("fusionloc.data.pointcloud")
 
@@ -57,14 +59,14 @@ class SamplingConfig:
 
     def __post_init__(self):
         if self.method not in ("random", "fps"):
-            raise ValueError(f"unknown sampling method {self.method!r}; expected random or fps")
+            raise ConfigError(f"unknown sampling method {self.method!r}; expected random or fps")
         if self.policy not in ("replace", "skip"):
-            raise ValueError(f"unknown few-points policy {self.policy!r}; expected replace or skip")
+            raise ConfigError(f"unknown few-points policy {self.policy!r}; expected replace or skip")
         if self.num_points < 1:
-            raise ValueError(f"num_points must be >= 1, got {self.num_points}")
+            raise ConfigError(f"num_points must be >= 1, got {self.num_points}")
 
 
-class FewPointsError(ValueError):
+class FewPointsError(FusionlocError, ValueError):
     """A frame has too few valid depth pixels for the sampling policy."""
 
 

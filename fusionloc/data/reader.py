@@ -19,51 +19,19 @@ from pathlib import Path
 import numpy as np
 
 from simloc.format import (
-    CameraRig,
     DatasetFormatError,
-    read_camera_json,
+    FrameRef,
+    list_sequence_frames,
     read_color,
     read_depth_png,
     read_pose,
-    read_split,
+    read_rig,
     sequence_dir_name,
+    split_sequences,
 )
+from fusionloc.errors import ConfigError
 
 log = logging.getLogger("fusionloc.data.reader")
-
-SPLIT_FILES = {"train": "TrainSplit.txt", "test": "TestSplit.txt"}
-_FRAME_POSE = re.compile(r"^frame-(\d{6})\.pose\.txt$")
-COLOR_SUFFIXES = (".color.png", ".color.jpg")
-
-
-@dataclass(frozen=True)
-class FrameRef:
-    """Where one frame lives: sequence number, frame index and the file stem (no suffix)."""
-
-    sequence: int
-    index: int
-    stem: Path  # .../seq-01/frame-000000
-
-    @property
-    def name(self) -> str:
-        return f"{sequence_dir_name(self.sequence)}/{self.stem.name}"
-
-    @property
-    def pose_path(self) -> Path:
-        return self.stem.with_name(self.stem.name + ".pose.txt")
-
-    @property
-    def depth_path(self) -> Path:
-        return self.stem.with_name(self.stem.name + ".depth.png")
-
-    @property
-    def color_path(self) -> Path:
-        for suf in COLOR_SUFFIXES:
-            p = self.stem.with_name(self.stem.name + suf)
-            if p.is_file():
-                return p
-        return self.stem.with_name(self.stem.name + COLOR_SUFFIXES[0])
-
 
 @dataclass
 class Frame:
@@ -74,59 +42,6 @@ class Frame:
     color: np.ndarray | None
     depth: np.ndarray | None
     T_world_cam: np.ndarray
-
-
-def read_rig(root: str | Path) -> CameraRig:
-    """camera.json of a scene folder, or the 7-Scenes defaults when there is none."""
-    path = Path(root) / "camera.json"
-    if path.is_file():
-        return read_camera_json(path)
-    return CameraRig.seven_scenes_default()
-
-
-def split_sequences(root: str | Path, split: str) -> list[int]:
-    """Sequence numbers of `split` ('train', 'test' or 'all' = both) of a scene folder."""
-    root = Path(root)
-    if split == "all":
-        return sorted(set(split_sequences(root, "train")) | set(split_sequences(root, "test")))
-    if split not in SPLIT_FILES:
-        raise ValueError(f"unknown split {split!r}; expected one of train, test, all")
-    path = root / SPLIT_FILES[split]
-    if not path.is_file():
-        raise DatasetFormatError(
-            f"{path}: split file not found; the dataset at {root} has no '{split}' split"
-        )
-    return read_split(path)
-
-
-def list_sequence_frames(seq_dir: Path, sequence: int, skip_bad: bool = False) -> list[FrameRef]:
-    """Frames of one sequence folder, checked to be contiguous from frame-000000 and to have
-    colour and depth files beside each pose file."""
-    if not seq_dir.is_dir():
-        raise DatasetFormatError(f"{seq_dir}: sequence folder not found")
-    indices = sorted(
-        int(m.group(1)) for p in seq_dir.iterdir() if (m := _FRAME_POSE.match(p.name))
-    )
-    if not indices:
-        raise DatasetFormatError(f"{seq_dir}: no frame-XXXXXX.pose.txt files")
-    refs = []
-    present = set(indices)
-    for i in range(indices[-1] + 1):
-        ref = FrameRef(sequence, i, seq_dir / f"frame-{i:06d}")
-        problem = None
-        if i not in present:
-            problem = f"{ref.pose_path}: pose file not found (frames must be contiguous from 0)"
-        elif not ref.depth_path.is_file():
-            problem = f"{ref.depth_path}: depth image not found"
-        elif not ref.color_path.is_file():
-            problem = f"{ref.color_path}: colour image not found"
-        if problem:
-            if not skip_bad:
-                raise DatasetFormatError(problem)
-            log.warning("skipping frame: %s", problem)
-            continue
-        refs.append(ref)
-    return refs
 
 
 class SevenScenesReader:
@@ -183,7 +98,7 @@ class SevenScenesReader:
     def subset(self, indices: list[int]) -> SevenScenesReader:
         """A reader over frames `indices` of this one (same root, rig and options)."""
         if not indices:
-            raise ValueError("subset of no frame")
+            raise ConfigError("subset of no frame")
         sub = object.__new__(SevenScenesReader)
         sub.__dict__.update(self.__dict__)
         sub.frames = [self.frames[i] for i in indices]
@@ -215,17 +130,3 @@ class SevenScenesReader:
             except DatasetFormatError as e:
                 log.warning("bad frame replaced by its neighbour: %s", e)
         raise DatasetFormatError(f"{self.root}: no frame of split '{self.split}' decodes")
-
-
-def find_scenes(root: str | Path) -> list[Path]:
-    """Scene folders under `root` (those holding a TrainSplit.txt), sorted by name; `root`
-    itself when it is a scene."""
-    root = Path(root)
-    if (root / "TrainSplit.txt").is_file():
-        return [root]
-    if not root.is_dir():
-        raise DatasetFormatError(f"{root}: folder not found")
-    scenes = sorted(p for p in root.iterdir() if (p / "TrainSplit.txt").is_file())
-    if not scenes:
-        raise DatasetFormatError(f"{root}: no scene folder (with TrainSplit.txt) found")
-    return scenes

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
+from fusionloc.errors import ConfigError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -29,7 +30,7 @@ class ImageConfig:
 
     def __post_init__(self):
         if self.crop < 16 or self.resize < self.crop:
-            raise ValueError(
+            raise ConfigError(
                 f"expected crop >= 16 and resize >= crop, got resize={self.resize} crop={self.crop}"
             )
 
@@ -53,7 +54,7 @@ def resize_shorter(image: np.ndarray, size: int, nearest: bool = False) -> np.nd
 def crop_offsets(h: int, w: int, crop: int, rng: np.random.Generator | None) -> tuple[int, int]:
     """Top-left corner of a crop: random with `rng` (training), centred without (testing)."""
     if h < crop or w < crop:
-        raise ValueError(f"image {w}x{h} is smaller than the crop {crop}")
+        raise ConfigError(f"image {w}x{h} is smaller than the crop {crop}")
     if rng is None:
         return (h - crop) // 2, (w - crop) // 2
     return int(rng.integers(0, h - crop + 1)), int(rng.integers(0, w - crop + 1))

@@ -13,6 +13,7 @@ import torch
 
 from fusionloc.data.dataset import decode_frame, make_sample
 from fusionloc.data.poses import qexp, tq_to_pose
+from fusionloc.errors import ConfigError
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
 from fusionloc.training.train import resolve_device
 from simloc.format import (
@@ -53,7 +54,7 @@ class Predictor:
         """color (H, W, 3) uint8 RGB, depth (H, W) float32 metres -> T_world_cam (4, 4)."""
         dcfg, norm = configs_from_checkpoint(self.ckpt)
         if depth is not None and depth.shape != (self.rig.height, self.rig.width):
-            raise ValueError(
+            raise ConfigError(
                 f"depth is {depth.shape[1]}x{depth.shape[0]} but the camera is "
                 f"{self.rig.width}x{self.rig.height}; pass --camera with this frame's camera.json")
         dec = decode_frame(color, depth, self.rig, self.model.inputs, dcfg)
@@ -70,9 +71,9 @@ def predict_files(checkpoint: str, color: str | None, depth: str | None,
     p = Predictor.load(checkpoint, camera, device)
     needs = set(p.model.inputs)
     if "image" in needs and not color:
-        raise ValueError(f"model {p.ckpt['model']!r} needs --color")
+        raise ConfigError(f"model {p.ckpt['model']!r} needs --color")
     if needs & {"points", "depth_image"} and not depth:
-        raise ValueError(f"model {p.ckpt['model']!r} needs --depth")
+        raise ConfigError(f"model {p.ckpt['model']!r} needs --depth")
     c = read_color(color) if color and "image" in needs else None
     d = None
     if depth and needs & {"points", "depth_image"}:

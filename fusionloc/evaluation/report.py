@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusionloc.errors import FusionlocError
 from simloc.format import atomic_write_json, atomic_write_text
 
 # The paper's Table II (real 7-Scenes): (median translation m, median rotation deg)
@@ -39,9 +40,9 @@ def find_metrics(paths: list[str | Path]) -> list[Path]:
         elif p.is_dir():
             found += sorted(p.rglob("metrics.json"))
         else:
-            raise ValueError(f"{p}: neither a folder nor a metrics.json")
+            raise FusionlocError(f"{p}: neither a folder nor a metrics.json")
     if not found:
-        raise ValueError(f"no metrics.json under {', '.join(map(str, paths))}; run fusionloc eval first")
+        raise FusionlocError(f"no metrics.json under {', '.join(map(str, paths))}; run fusionloc eval first")
     return found
 
 
@@ -51,7 +52,7 @@ def collect(paths: list[str | Path]) -> list[dict]:
         try:
             m = json.loads(f.read_text())
         except (OSError, ValueError) as e:
-            raise ValueError(f"{f}: cannot read metrics ({e})") from None
+            raise FusionlocError(f"{f}: cannot read metrics ({e})") from None
         ds = m.get("dataset", {})
         rows.append({"scene": ds.get("scene", f.parent.name), "synthetic": ds.get("synthetic", True),
                      "model": m.get("model", "?"), "split": m.get("split", "test"),

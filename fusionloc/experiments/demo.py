@@ -16,6 +16,7 @@ from pathlib import Path
 from fusionloc.data.dataset import DataConfig
 from fusionloc.data.pointcloud import SamplingConfig
 from fusionloc.data.transforms import ImageConfig
+from fusionloc.errors import FusionlocError
 from fusionloc.evaluation.plots import plot_training_curves
 from fusionloc.experiments.protocol import run_protocol
 from fusionloc.models import ModelConfig
@@ -67,7 +68,7 @@ def render_room(cfg: DemoConfig, data: Path) -> None:
     log.info("rendering: %s", " ".join(cmd[1:]))
     p = subprocess.run(cmd, stderr=subprocess.PIPE, text=True)
     if p.returncode != 0:
-        raise RuntimeError(f"simloc render failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
+        raise FusionlocError(f"simloc render failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
 
 
 def demo_train_config(cfg: DemoConfig) -> TrainConfig:

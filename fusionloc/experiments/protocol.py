@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fusionloc.data.reader import find_scenes
 from fusionloc.evaluation.report import write_report
 from fusionloc.experiments.runs import train_and_evaluate
 from fusionloc.training.train import TrainConfig
+from simloc.format import find_scenes
 
 
 def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: str | Path,

@@ -9,6 +9,7 @@ import json
 import logging
 from pathlib import Path
 
+from fusionloc.errors import FusionlocError
 from fusionloc.evaluation.evaluate import EvalConfig, evaluate
 from fusionloc.models.checkpoint import CheckpointError, load_checkpoint
 from fusionloc.training.train import TrainConfig, train
@@ -34,7 +35,7 @@ def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str
         try:
             last = load_checkpoint(run / "last.pt", expect_model=model)
         except CheckpointError as e:
-            raise ValueError(f"{e}; delete {run} to start this run again") from None
+            raise FusionlocError(f"{e}; delete {run} to start this run again") from None
         if int(last["epoch"]) + 1 < cfg.epochs:
             cfg.resume = True
             train(cfg)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusionloc.errors import FusionlocError
 from fusionloc.experiments.runs import train_and_evaluate
 from fusionloc.training.train import TrainConfig
 from simloc.format import atomic_write_json, atomic_write_text, read_depth_png, read_split
@@ -38,7 +39,7 @@ RESULT_COLUMNS = ["model", "depth", "seed", *METRIC_KEYS, "valid_depth", "mean_p
                   "run"]
 
 
-class StudyError(ValueError):
+class StudyError(FusionlocError, ValueError):
     pass
 
 

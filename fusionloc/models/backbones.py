@@ -18,6 +18,7 @@ import torch
 import torchvision
 from torch import nn
 
+from fusionloc.errors import FusionlocError
 from simloc.format.registry import Registry
 
 log = logging.getLogger("fusionloc.backbones")
@@ -25,7 +26,7 @@ log = logging.getLogger("fusionloc.backbones")
 BACKBONES: Registry = Registry("backbone")
 
 
-class PretrainedWeightsError(ValueError):
+class PretrainedWeightsError(FusionlocError, ValueError):
     """Pretrained weights were asked for but cannot be found or loaded."""
 
 

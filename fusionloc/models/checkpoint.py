@@ -13,13 +13,14 @@ import torch
 
 from fusionloc.data.dataset import DataConfig
 from fusionloc.data.poses import PoseNormalization
+from fusionloc.errors import FusionlocError
 from fusionloc.models import ModelConfig, PoseModel, build_model
 from simloc.format import atomic_write_bytes
 
 FORMAT = "fusionloc-checkpoint-1"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(FusionlocError, ValueError):
     """A checkpoint is missing, corrupt, of another format or of another model."""
 
 

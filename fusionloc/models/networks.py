@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
+from fusionloc.errors import ConfigError
 from fusionloc.models.attention import SelfAttention
 from fusionloc.models.backbones import ResNetTrunk
 from fusionloc.models.pointnet2 import PointEncoder, PointNetConfig
@@ -47,7 +48,7 @@ class ModelConfig:
         known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
-            raise ValueError(f"unknown model config keys {sorted(unknown)}; known: {sorted(known)}")
+            raise ConfigError(f"unknown model config keys {sorted(unknown)}; known: {sorted(known)}")
         return cls(point=point, **d)
 
 

@@ -26,6 +26,7 @@ from tqdm import tqdm
 from fusionloc.data.dataset import DataConfig, PoseDataset, worker_init
 from fusionloc.data.poses import PoseNormalization, qexp
 from fusionloc.data.reader import SevenScenesReader
+from fusionloc.errors import ConfigError, FusionlocError, TrainingDivergedError
 from fusionloc.evaluation.metrics import rotation_error_deg, summarize_errors, translation_error
 from fusionloc.models import ModelConfig, build_model
 from fusionloc.models.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
@@ -77,11 +78,11 @@ def resolve_device(name: str) -> torch.device:
         return torch.device("cpu")
     if name.startswith("cuda"):
         if not torch.cuda.is_available():
-            raise ValueError(
+            raise ConfigError(
                 f"--device {name} was asked for but no CUDA GPU is available "
                 "(torch.cuda.is_available() is False); use --device cpu")
         return torch.device(name)
-    raise ValueError(f"unknown device {name!r}; expected cpu or cuda")
+    raise ConfigError(f"unknown device {name!r}; expected cpu or cuda")
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -179,11 +180,11 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     if cfg.resume:
         resume_ckpt = load_checkpoint(last_path)
         if resume_ckpt["model"] != cfg.model:
-            raise ValueError(f"{last_path} is of model {resume_ckpt['model']!r}, not {cfg.model!r}")
+            raise FusionlocError(f"{last_path} is of model {resume_ckpt['model']!r}, not {cfg.model!r}")
         cfg.model_config = ModelConfig.from_dict(resume_ckpt["model_config"])
         cfg.data_config = DataConfig.from_dict(resume_ckpt["data_config"])
     elif main and last_path.exists():
-        raise ValueError(f"{out} already holds a run (last.pt); pass --resume or another --out")
+        raise FusionlocError(f"{out} already holds a run (last.pt); pass --resume or another --out")
 
     init_ckpt = None
     if cfg.init and resume_ckpt is None:
@@ -201,7 +202,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
         val_reader = SevenScenesReader(cfg.data, "test", skip_bad=cfg.data_config.skip_bad,
                                        max_frames=cfg.max_val_frames)
     else:
-        raise ValueError(f"unknown validation split {cfg.val_split!r}; expected test or heldout")
+        raise ConfigError(f"unknown validation split {cfg.val_split!r}; expected test or heldout")
     norm = (PoseNormalization.from_dict(resume_ckpt["normalization"]) if resume_ckpt
             else PoseNormalization.fit(reader.poses[:, :3, 3]))
 
@@ -225,7 +226,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
     elif cfg.lr_schedule == "constant":
         sched = torch.optim.lr_scheduler.ConstantLR(opt, factor=1.0, total_iters=0)
     else:
-        raise ValueError(f"unknown lr schedule {cfg.lr_schedule!r}; expected constant or cosine")
+        raise ConfigError(f"unknown lr schedule {cfg.lr_schedule!r}; expected constant or cosine")
     start_epoch, best = 0, None
     if resume_ckpt:
         crit.load_state_dict(resume_ckpt["loss_state"])
@@ -286,7 +287,7 @@ def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dic
             loss = crit(pred.float(), x["target"])
             loss_value = loss.item()  # one device sync per step
             if not math.isfinite(loss_value):
-                raise FloatingPointError(f"loss became {loss_value} at epoch {epoch + 1}")
+                raise TrainingDivergedError(f"loss became {loss_value} at epoch {epoch + 1}")
             scaler.scale(loss).backward()
             scaler.step(opt)
             scaler.update()

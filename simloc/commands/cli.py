@@ -1,8 +1,9 @@
 """The `simloc` command line: one subcommand per module in `simloc.commands`.
 
 Each command module defines NAME, HELP, `add_arguments(parser)` and `run(args) -> int`.
-Errors that users can cause (`SimlocError`, `ValueError`, `OSError`, ...) end in one
-clear message and exit status 2, never a traceback (set SIMLOC_DEBUG=1 to see one).
+Errors that users can cause (`SimlocError` and its subclasses, `OSError`) end in one clear
+message and exit status 2 (set SIMLOC_DEBUG=1 to see the traceback); anything else is a bug
+and shows its traceback.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: not an error
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (SimlocError, ValueError, OSError, KeyError) as e:
+    except (SimlocError, OSError) as e:
         if os.environ.get("SIMLOC_DEBUG"):
             raise
         print(f"simloc {args.command}: error: {e}", file=sys.stderr)

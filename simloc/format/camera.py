@@ -74,7 +74,10 @@ class CameraRig:
             )
         except (KeyError, TypeError, ValueError) as e:
             raise DatasetFormatError(f"{source}: malformed camera description ({e!r})") from None
-        check_rigid(np.asarray(rig.T_color_depth), what=f"{source}: T_color_depth")
+        try:
+            check_rigid(np.asarray(rig.T_color_depth), what=f"{source}: T_color_depth")
+        except ValueError as e:
+            raise DatasetFormatError(str(e)) from None
         return rig
 
     @classmethod

@@ -8,10 +8,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Generic, TypeVar
 
+from simloc.errors import SimlocError
+
 T = TypeVar("T")
 
 
-class UnknownNameError(KeyError):
+class UnknownNameError(SimlocError, KeyError):
     """Lookup of a name that is not registered. str() gives a readable message."""
 
     def __str__(self) -> str:  # KeyError quotes its argument; we want plain text

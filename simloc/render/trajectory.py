@@ -15,7 +15,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
-from simloc.errors import SimlocError
+from simloc.errors import ParameterError, SimlocError
 from simloc.geometry import look_at
 from simloc.scene.build import BuiltScene
 from simloc.scene.spec import CameraSpec
@@ -106,7 +106,7 @@ def plan_sequence(scene: BuiltScene, seq_index: int, n_sequences: int, n_frames:
     seq_index: 0-based; sequences start at evenly spaced points of the tour.
     """
     if n_frames <= 0:
-        raise ValueError(f"n_frames must be positive, got {n_frames}")
+        raise ParameterError(f"n_frames must be positive, got {n_frames}")
     motion = motion or MotionConfig()
     cam = scene.spec.camera
     if cam is None:

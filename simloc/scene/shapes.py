@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from simloc.errors import ParameterError
 from simloc.format.registry import Registry
 
 
@@ -62,7 +63,7 @@ def sphere_part(center, radius: float, role: str) -> Part:
 def _size(size, n=3):
     s = np.asarray(size, float).reshape(-1)
     if s.size != n or np.any(s <= 0):
-        raise ValueError(f"size must be {n} positive numbers, got {list(np.atleast_1d(size))}")
+        raise ParameterError(f"size must be {n} positive numbers, got {list(np.atleast_1d(size))}")
     return s
 
 
@@ -213,7 +214,7 @@ def stairs(size, opts):
     w, d, h = _size(size)
     n = int(opts.get("steps", 12))
     if n < 1:
-        raise ValueError(f"stairs: steps must be at least 1, got {n}")
+        raise ParameterError(f"stairs: steps must be at least 1, got {n}")
     run, rise = d / n, h / n
     parts = [box_part([0, -d / 2 + (i + 0.5) * run, (i + 1) * rise / 2], [w, run, (i + 1) * rise], "steps")
              for i in range(n)]

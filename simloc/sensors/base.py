@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from simloc.errors import ParameterError
 from simloc.format.registry import Registry
 
 # Bits of the per-pixel material flag image that the renderer produces.
@@ -79,7 +80,7 @@ def get_sensor(name: str, **params) -> SensorModel:
     try:
         return cls(**params)
     except TypeError as e:
-        raise ValueError(f"sensor {name!r}: bad parameters {params} ({e})") from None
+        raise ParameterError(f"sensor {name!r}: bad parameters {params} ({e})") from None
 
 
 def sensor_names() -> list[str]:

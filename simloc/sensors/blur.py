@@ -11,6 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from simloc.errors import ParameterError
 from simloc.sensors.base import SENSORS, FrameContext, SensorModel
 from simloc.sensors.ideal import IdealSensor
 
@@ -18,7 +19,7 @@ from simloc.sensors.ideal import IdealSensor
 def box_blur_depth(depth_m: np.ndarray, kernel: int) -> np.ndarray:
     """Normalised k x k box convolution of a depth map (H, W) float32 metres, 0 = invalid."""
     if kernel < 1 or kernel % 2 == 0:
-        raise ValueError(f"kernel must be an odd positive size, got {kernel}")
+        raise ParameterError(f"kernel must be an odd positive size, got {kernel}")
     d = np.asarray(depth_m, np.float32)
     valid = (d > 0).astype(np.float32)
     num = cv2.blur(d * valid, (kernel, kernel), borderType=cv2.BORDER_CONSTANT)
@@ -38,7 +39,7 @@ class BlurSensor(SensorModel):
     def __init__(self, kernel: int = 11, min_depth: float = 0.8, max_depth: float = 4.0):
         self.kernel = int(kernel)
         if self.kernel < 1 or self.kernel % 2 == 0:
-            raise ValueError(f"blur11: kernel must be an odd positive size, got {kernel}")
+            raise ParameterError(f"blur11: kernel must be an odd positive size, got {kernel}")
         self.ideal = IdealSensor(min_depth, max_depth)
 
     def params(self) -> dict:

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from simloc.format import DatasetFormatError
 from simloc.sensors.kinect_v1 import KinectV1Params, khoshelham_sigma, nguyen_axial_sigma, simulate
 
 STEP_DEPTHS = (1.5, 2.0, 2.6, 3.2)
@@ -28,7 +29,7 @@ def read_tum_depth(path: str | Path) -> np.ndarray:
     """TUM RGB-D depth PNG: uint16, metres = value / 5000, 0 = invalid. Returns float32 metres."""
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None or raw.dtype != np.uint16:
-        raise ValueError(f"{path}: not a 16-bit TUM depth PNG")
+        raise DatasetFormatError(f"{path}: not a 16-bit TUM depth PNG")
     return (raw.astype(np.float32) / np.float32(5000.0)) * (raw > 0)
 
 
@@ -47,7 +48,7 @@ def read_nyu_raw_depth(path: str | Path) -> np.ndarray:
         pos = end
     pos += 1  # the single whitespace byte after maxval
     if tokens[0] != b"P5":
-        raise ValueError(f"{path}: not a binary PGM (magic {tokens[0]!r})")
+        raise DatasetFormatError(f"{path}: not a binary PGM (magic {tokens[0]!r})")
     w, h = int(tokens[1]), int(tokens[2])
     raw = np.frombuffer(data, dtype="<u2", count=w * h, offset=pos).reshape(h, w)
     z = np.float32(351.3) / (np.float32(1092.5) - raw.astype(np.float32))

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from simloc.errors import ParameterError
 from simloc.sensors.base import FrameContext
 from simloc.sensors.noise import GAUSS_LUT
 
@@ -53,13 +54,13 @@ class ColorParams:
         object.__setattr__(self, "shot_noise", tuple(float(x) for x in self.shot_noise))
         object.__setattr__(self, "read_noise", tuple(float(x) for x in self.read_noise))
         if len(self.shot_noise) != 3 or len(self.read_noise) != 3:
-            raise ValueError("kinect_v1: shot_noise and read_noise need 3 values (R, G, B)")
+            raise ParameterError("kinect_v1: shot_noise and read_noise need 3 values (R, G, B)")
         if self.color_noise_scale < 0 or self.exposure_s < 0 or not 0 <= self.jpeg_quality <= 100:
-            raise ValueError(
+            raise ParameterError(
                 "kinect_v1: need color_noise_scale >= 0, exposure_s >= 0, 0 <= jpeg_quality <= 100"
             )
         if not 0 <= self.vignetting < 1:
-            raise ValueError(f"kinect_v1: vignetting must be in [0, 1), got {self.vignetting}")
+            raise ParameterError(f"kinect_v1: vignetting must be in [0, 1), got {self.vignetting}")
 
     def on(self, effect: str) -> bool:
         return effect not in self.off

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simloc.errors import SimlocError
+from simloc.errors import ParameterError, SimlocError
 from simloc.format import frame_stem, read_depth_png, sequence_dir_name
 from simloc.sensors.base import SENSORS, FrameContext, SensorModel
 
@@ -43,7 +43,7 @@ class ExternalSensor(SensorModel):
     def __init__(self, dir: str | None = None, fn: str | None = None, min_depth: float = 0.0,
                  max_depth: float = 1e9):
         if (dir is None) == (fn is None):
-            raise ValueError("external sensor: give exactly one of dir=FOLDER or fn=module:function")
+            raise ParameterError("external sensor: give exactly one of dir=FOLDER or fn=module:function")
         self.dir = Path(dir) if dir else None
         if self.dir is not None and not self.dir.is_dir():
             raise SimlocError(f"external sensor: depth folder {self.dir} does not exist")

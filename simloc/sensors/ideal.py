@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from simloc.errors import ParameterError
 from simloc.sensors.base import SENSORS, FrameContext, SensorModel
 
 
@@ -15,7 +16,7 @@ class IdealSensor(SensorModel):
 
     def __init__(self, min_depth: float = 0.8, max_depth: float = 4.0):
         if not 0 <= min_depth < max_depth:
-            raise ValueError(f"ideal sensor: need 0 <= min_depth < max_depth, got {min_depth}, {max_depth}")
+            raise ParameterError(f"ideal sensor: need 0 <= min_depth < max_depth, got {min_depth}, {max_depth}")
         self.min_depth = float(min_depth)
         self.max_depth = float(max_depth)
 

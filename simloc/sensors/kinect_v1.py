@@ -50,6 +50,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import cv2
 import numpy as np
 
+from simloc.errors import ParameterError
 from simloc.sensors.base import (
     FLAG_IR_ABSORBING,
     FLAG_SPECULAR,
@@ -100,16 +101,16 @@ class KinectV1Params:
     def __post_init__(self):
         object.__setattr__(self, "off", tuple(self.off))
         if self.noise_scale < 0:
-            raise ValueError(f"kinect_v1: noise_scale must be >= 0, got {self.noise_scale}")
+            raise ParameterError(f"kinect_v1: noise_scale must be >= 0, got {self.noise_scale}")
         if self.window_px not in (1, 3, 5):
-            raise ValueError(f"kinect_v1: window_px must be 1, 3 or 5, got {self.window_px}")
+            raise ParameterError(f"kinect_v1: window_px must be 1, 3 or 5, got {self.window_px}")
         if self.noise_cell_px < 1:
-            raise ValueError(f"kinect_v1: noise_cell_px must be >= 1, got {self.noise_cell_px}")
+            raise ParameterError(f"kinect_v1: noise_cell_px must be >= 1, got {self.noise_cell_px}")
         if self.subpixel < 1 or self.baseline_m <= 0 or self.ir_focal_px <= 0:
-            raise ValueError("kinect_v1: subpixel, baseline_m and ir_focal_px must be positive")
+            raise ParameterError("kinect_v1: subpixel, baseline_m and ir_focal_px must be positive")
         lo, hi = self.depth_range()
         if not 0 <= lo < hi:
-            raise ValueError(f"kinect_v1: need 0 <= min_depth < max_depth, got {lo}, {hi}")
+            raise ParameterError(f"kinect_v1: need 0 <= min_depth < max_depth, got {lo}, {hi}")
 
     def depth_range(self) -> tuple[float, float]:
         lo = self.min_depth if self.min_depth is not None else (0.4 if self.near_mode else 0.8)
@@ -364,7 +365,7 @@ def _split_params(kwargs: dict):
     color_names = {f.name for f in fields(ColorParams)} - {"off"}
     unknown = set(kwargs) - depth_names - color_names
     if unknown:
-        raise ValueError(
+        raise ParameterError(
             f"kinect_v1: unknown parameter(s) {sorted(unknown)}; known: "
             f"{sorted(depth_names | color_names)}"
         )
@@ -373,7 +374,7 @@ def _split_params(kwargs: dict):
         off = tuple(x for x in kwargs["off"].split(",") if x)
     bad = [e for e in off if e not in DEPTH_EFFECTS and e not in COLOR_EFFECTS]
     if bad:
-        raise ValueError(
+        raise ParameterError(
             f"kinect_v1: unknown effect(s) {bad}; depth effects: {', '.join(DEPTH_EFFECTS)}; "
             f"colour effects: {', '.join(COLOR_EFFECTS)}"
         )

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from simloc.errors import ParameterError
+
 
 def parse_sensor_spec(spec: str) -> tuple[str, dict]:
     """Parse NAME[@NOISE_SCALE][:EFFECT=off,...][,near] into (name, params) for get_sensor.
@@ -19,7 +21,7 @@ def parse_sensor_spec(spec: str) -> tuple[str, dict]:
         try:
             params["noise_scale"] = float(scale)
         except ValueError:
-            raise ValueError(f"sensor spec {spec!r}: noise scale {scale!r} is not a number") from None
+            raise ParameterError(f"sensor spec {spec!r}: noise scale {scale!r} is not a number") from None
     off = []
     for item in filter(None, rest.replace(":", ",").split(",")):
         if item == "near":
@@ -27,7 +29,7 @@ def parse_sensor_spec(spec: str) -> tuple[str, dict]:
             continue
         effect, _, state = item.partition("=")
         if state not in ("off", "on"):
-            raise ValueError(f"sensor spec {spec!r}: expected EFFECT=off or EFFECT=on, got {item!r}")
+            raise ParameterError(f"sensor spec {spec!r}: expected EFFECT=off or EFFECT=on, got {item!r}")
         if state == "off":
             off.append(effect)
     if off:
@@ -53,7 +55,7 @@ def parse_sensor_params(texts: list[str]) -> dict:
     for text in texts:
         key, eq, value = text.partition("=")
         if not eq or not key:
-            raise ValueError(f"--sensor-param expects KEY=VALUE, got {text!r}")
+            raise ParameterError(f"--sensor-param expects KEY=VALUE, got {text!r}")
         try:
             params[key] = json.loads(value)
         except json.JSONDecodeError:

@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from simloc.errors import SimlocError
+from simloc.errors import ParameterError, SimlocError
 from simloc.sensors.base import SENSORS, FrameContext, SensorModel
 
 
@@ -42,9 +42,9 @@ def sgbm_depth(left: np.ndarray, right: np.ndarray, fx: float, p: StereoParams) 
     """Depth (H, W) float32 metres (0 = invalid) from a rectified RGB pair (H, W, 3) uint8."""
     nd = p.disparities(fx)
     if nd % 16 or nd <= 0:
-        raise ValueError(f"num_disparities must be a positive multiple of 16, got {nd}")
+        raise ParameterError(f"num_disparities must be a positive multiple of 16, got {nd}")
     if p.block_size % 2 == 0 or p.block_size < 1:
-        raise ValueError(f"block_size must be odd and positive, got {p.block_size}")
+        raise ParameterError(f"block_size must be odd and positive, got {p.block_size}")
     gl = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
     gr = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
     bs = p.block_size
@@ -73,9 +73,10 @@ class StereoSensor(SensorModel):
         try:
             self.p = StereoParams(**params)
         except TypeError as e:
-            raise ValueError(f"stereo: {e}; parameters are {', '.join(StereoParams.__dataclass_fields__)}") from None
+            known = ", ".join(StereoParams.__dataclass_fields__)
+            raise ParameterError(f"stereo: {e}; parameters are {known}") from None
         if self.p.baseline <= 0:
-            raise ValueError(f"stereo: baseline must be positive, got {self.p.baseline}")
+            raise ParameterError(f"stereo: baseline must be positive, got {self.p.baseline}")
 
     def params(self) -> dict:
         return asdict(self.p)

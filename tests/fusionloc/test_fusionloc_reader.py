@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fusionloc.data.reader import SevenScenesReader, find_scenes, split_sequences
+from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import write_box_dataset
-from simloc.format import DatasetFormatError
+from simloc.format import DatasetFormatError, find_scenes, split_sequences
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "realdata"
 if not REAL.is_dir():
