@@ -17,6 +17,7 @@ import warnings
 import numpy as np
 
 from fusionloc.errors import FusionlocError
+from fusionloc.experiments import study as study_module
 from simloc.errors import SimlocError
 
 DEFAULTS_NOTE = "defaults are the paper's recipe"
@@ -200,6 +201,34 @@ def cmd_demo(a) -> int:
     return 0
 
 
+def add_study_parser(sub, formatter_class) -> None:
+    """Register `fusionloc study` on the fusionloc sub-command parser."""
+    study_doc = study_module.__doc__.split("\n\n")[0]
+    s = sub.add_parser("study", help="depth-quality study: train and evaluate models under depth conditions",
+                       formatter_class=formatter_class, description=study_doc)
+    s.add_argument("--data", required=True, help="a simloc dataset (its depth.ideal.png is degraded)")
+    s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
+    s.add_argument("--depth", default=study_module.DEFAULT_DEPTH,
+                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]")
+    s.add_argument("--seeds", type=int, default=1, help="training seeds per cell (mean and spread reported)")
+    s.add_argument("--out", default="runs/study")
+    s.add_argument("--degrade-workers", type=int, default=2, help="processes making each condition's dataset")
+    add_train_options(s, per_run=False)
+    s.set_defaults(_run=cmd_study)
+
+
+
+def cmd_study(a) -> int:
+    base = train_config_from_args(a)
+    models = [m.strip() for m in a.models.split(",") if m.strip()]
+    conditions = study_module.split_conditions(a.depth)
+    path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
+                                  workers_degrade=a.degrade_workers)
+    print((path.parent / "results.md").read_text(), end="")
+    print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     p = argparse.ArgumentParser(prog="fusionloc", description="Train and evaluate FusionLoc "
@@ -270,9 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     dm.add_argument("--no-progress", action="store_true")
     dm.set_defaults(_run=cmd_demo)
 
-    from fusionloc.experiments.study import add_study_parser
-
-    add_study_parser(sub, fmt, add_train_options)
+    add_study_parser(sub, fmt)
     return p
 
 

@@ -16,10 +16,10 @@ import numpy as np
 
 from fusionloc.data.dataset import PoseDataset
 from fusionloc.data.reader import SevenScenesReader
+from fusionloc.evaluation.inference import predict_dataset, resolve_device
 from fusionloc.evaluation.metrics import summarize_errors, translation_error
 from fusionloc.evaluation.plots import plot_error_cdf, plot_errors_along, plot_trajectories
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
-from fusionloc.training.train import predict_dataset, resolve_device
 from simloc.format import atomic_write_json, atomic_write_text
 
 PRED_COLUMNS = ["frame", "sequence", "index",

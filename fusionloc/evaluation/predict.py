@@ -14,8 +14,8 @@ import torch
 from fusionloc.data.dataset import decode_frame, make_sample
 from fusionloc.data.poses import qexp, tq_to_pose
 from fusionloc.errors import ConfigError
+from fusionloc.evaluation.inference import resolve_device
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
-from fusionloc.training.train import resolve_device
 from simloc.format import (
     CameraRig,
     read_camera_json,

@@ -225,24 +225,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], pat
     tmp.replace(path)
 
 
-# ---------------------------------------------------------------- command line
-
 DEFAULT_DEPTH = "ideal,kinect_v1@0.5,kinect_v1@1,kinect_v1@2,kinect_v1@4,blur11,stereo"
-
-
-def add_study_parser(sub, formatter_class, add_train_options) -> None:
-    """Register `fusionloc study` on the fusionloc sub-command parser."""
-    s = sub.add_parser("study", help="depth-quality study: train and evaluate models under depth conditions",
-                       formatter_class=formatter_class, description=__doc__.split("\n\n")[0])
-    s.add_argument("--data", required=True, help="a simloc dataset (its depth.ideal.png is degraded)")
-    s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
-    s.add_argument("--depth", default=DEFAULT_DEPTH,
-                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]")
-    s.add_argument("--seeds", type=int, default=1, help="training seeds per cell (mean and spread reported)")
-    s.add_argument("--out", default="runs/study")
-    s.add_argument("--degrade-workers", type=int, default=2, help="processes making each condition's dataset")
-    add_train_options(s, per_run=False)
-    s.set_defaults(_run=cmd_study)
 
 
 def split_conditions(text: str) -> list[str]:
@@ -263,15 +246,3 @@ def split_conditions(text: str) -> list[str]:
         else:
             out.append(tok)
     return out
-
-
-def cmd_study(a) -> int:
-    from fusionloc.commands.cli import train_config_from_args
-
-    base = train_config_from_args(a)
-    models = [m.strip() for m in a.models.split(",") if m.strip()]
-    path = run_study(a.data, models, split_conditions(a.depth), base, seeds=a.seeds, out=a.out,
-                     workers_degrade=a.degrade_workers)
-    print((path.parent / "results.md").read_text(), end="")
-    print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
-    return 0

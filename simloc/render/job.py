@@ -32,6 +32,10 @@ from simloc.format import (
     write_split,
 )
 from simloc.geometry import invert_rigid
+from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
+from simloc.render.trajectory_io import load_replay, replay_plans
+from simloc.scene.build import build_scene
+from simloc.scene.library import resolve_scene
 from simloc.sensors import get_sensor
 from simloc.sensors.base import FrameContext, frame_rng
 
@@ -63,13 +67,6 @@ class RenderConfig:
     trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
     trajectory_align: bool = False  # move the given poses into the scene's camera volume, z up
     mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
-
-
-@dataclass
-class SequencePlan:
-    seq: int  # 1-based
-    frames: int
-    split: str  # "train" | "test"
 
 
 def test_sequence_ids(n: int, m: int) -> list[int]:
@@ -216,9 +213,6 @@ def prepare_output(out: Path, cfg: RenderConfig, identity: dict) -> None:
 
 def render_dataset(cfg: RenderConfig) -> dict:
     """Render a dataset; returns a summary dict (frames rendered, skipped, seconds, fps)."""
-    from simloc.render.trajectory import MotionConfig, plan_sequence
-    from simloc.scene.build import build_scene
-    from simloc.scene.library import resolve_scene
 
     if cfg.width <= 0 or cfg.height <= 0:
         raise SimlocError(f"--width and --height must be positive, got {cfg.width}x{cfg.height}")
@@ -229,7 +223,6 @@ def render_dataset(cfg: RenderConfig) -> dict:
     spec = resolve_scene(cfg.scene, **cfg.mesh_options)
     replay = None
     if cfg.trajectory:
-        from simloc.render.trajectory_io import load_replay, replay_plans
 
         replay = load_replay(cfg.trajectory)
         plans = replay_plans(replay, cfg, spec)

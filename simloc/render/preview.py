@@ -13,6 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from simloc.errors import SimlocError
+from simloc.render.job import test_sequence_ids
+from simloc.render.trajectory import plan_sequence
+from simloc.scene.build import build_scene
+from simloc.scene.library import resolve_scene
 
 
 @dataclass
@@ -32,8 +36,6 @@ class PreviewStats:
 
 def plan_all(built, seed: int = 0, frames_per_sequence: int | None = None) -> list[np.ndarray]:
     """Every default sequence of a built scene: list of (n, 4, 4) T_world_cam."""
-    from simloc.render.trajectory import plan_sequence
-
     spec = built.spec
     n = spec.sequences
     f = frames_per_sequence or spec.frames_per_sequence
@@ -86,9 +88,6 @@ def make_preview(scene: str, out: str | Path | None = None, views: int = 4, widt
                  mesh_options: dict | None = None, frames_per_sequence: int | None = None) -> PreviewStats:
     """Build `scene`, plan its default sequences, render `views` views and write a PNG contact sheet
     to `out` (None: no figure, statistics only)."""
-    from simloc.scene.build import build_scene
-    from simloc.scene.library import resolve_scene
-
     if views < 1:
         raise SimlocError(f"--views must be at least 1, got {views}")
     if width < 16 or height < 16:
@@ -110,8 +109,6 @@ def make_preview(scene: str, out: str | Path | None = None, views: int = 4, widt
 
 
 def _test_ids(spec) -> set[int]:
-    from simloc.render.job import test_sequence_ids
-
     ids = getattr(spec, "test_ids", None)
     return set(ids) if ids else set(test_sequence_ids(spec.sequences, spec.test_sequences))
 

@@ -9,6 +9,8 @@ import math
 from pathlib import Path
 
 from simloc.errors import SimlocError
+from simloc.render.job import render_dataset
+from simloc.scene.library import resolve_scene
 
 # folder name (as in the real dataset), shipped scene, frames of the real scene (sequences x 1000, stairs x 500)
 SIM7 = (
@@ -35,8 +37,6 @@ def sim7_frames(total: int | None) -> dict[str, int | None]:
 
 def render_sim7(cfg) -> list[dict]:
     """Render the seven scenes with `cfg` (a RenderConfig with scene = "sim7") into cfg.out/<name>."""
-    from simloc.render.job import render_dataset
-
     if cfg.trajectory:
         raise SimlocError("--trajectory cannot be combined with --scene sim7 (give one scene)")
     if cfg.sequences is not None or cfg.test_sequences is not None:
@@ -47,8 +47,6 @@ def render_sim7(cfg) -> list[dict]:
     root = Path(cfg.out or Path("data") / SIM7_NAME)
     frames = sim7_frames(cfg.frames)
     if cfg.frames is not None:
-        from simloc.scene.library import resolve_scene
-
         n_seq = {scene: resolve_scene(scene).sequences for _, scene, _ in SIM7}
         short = [scene for scene, f in frames.items() if f < n_seq[scene]]
         if short:

@@ -22,6 +22,15 @@ from simloc.scene.spec import CameraSpec
 
 
 @dataclass
+class SequencePlan:
+    """One sequence of a render job: its number, frame count and split."""
+
+    seq: int  # 1-based
+    frames: int
+    split: str  # "train" | "test"
+
+
+@dataclass
 class MotionConfig:
     """Perturbations around the tour; amplitudes are peak values, periods in seconds."""
 

@@ -19,6 +19,7 @@ import numpy as np
 from simloc.errors import SimlocError
 from simloc.format import DatasetFormatError, read_pose, read_split
 from simloc.geometry import axis_angle_to_rotation, quaternion_to_rotation, rotation_to_quaternion
+from simloc.render.trajectory import SequencePlan
 
 _POSE_FILE = re.compile(r"^frame-(\d+)\.pose\.txt$")
 _SEQ_DIR = re.compile(r"^seq-(\d+)$")
@@ -192,8 +193,6 @@ def align_to_volume(T_world_cam: np.ndarray, volume_min, volume_max) -> np.ndarr
 def replay_plans(replay: Replay, cfg, spec=None) -> list:
     """The render plan of a replay: one sequence per trajectory, all of its poses (aligned to the
     scene's camera volume first when cfg.trajectory_align)."""
-    from simloc.render.job import SequencePlan
-
     if cfg.frames is not None:
         raise SimlocError("--frames cannot be combined with --trajectory: every given pose is rendered")
     if cfg.sequences is not None or cfg.test_sequences is not None:

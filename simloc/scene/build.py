@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 from scipy import ndimage
-from scipy.spatial.transform import Rotation
 
 from simloc.errors import SimlocError
 from simloc.scene import textures
+from simloc.scene.meshes import MAX_IMAGE_SIDE
 from simloc.scene.shapes import TEMPLATES, Part, Solid
-from simloc.scene.spec import MaterialSpec, ObjectSpec, SceneSpec
+from simloc.scene.spec import MaterialSpec, ObjectSpec, SceneSpec, object_transform
 from simloc.sensors.base import FLAG_IR_ABSORBING, FLAG_SPECULAR
 
 ATLAS_WIDTH = 4096
@@ -93,13 +93,6 @@ class BuiltScene:
     @property
     def bounds(self) -> np.ndarray:
         return self.collision.bounds
-
-
-def object_transform(obj: ObjectSpec) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_euler("xyz", obj.rotation_deg, degrees=True).as_matrix()
-    T[:3, 3] = obj.position
-    return T
 
 
 def _room_parts(spec: SceneSpec) -> list[tuple[Part, str, np.ndarray]]:
@@ -306,8 +299,6 @@ def _own_chart(part: Part, T: np.ndarray, mat: MaterialSpec | None, k: int):
 
 def _place_own_chart(packer: _ShelfPacker, chart, texel_scale: float, placed: dict):
     """Atlas place of a mesh's own texture (downscaled to fit), or of a white 2x2 patch for colours."""
-    from simloc.scene.meshes import MAX_IMAGE_SIDE
-
     app = chart[3]
     if app.image is None:
         img = np.full((2, 2, 3), 255, np.uint8)

@@ -18,7 +18,7 @@ from scipy import ndimage
 
 from simloc.errors import SimlocError
 from simloc.scene.shapes import Part, Solid
-from simloc.scene.spec import CameraSpec, LightSpec, MaterialSpec, ObjectSpec, SceneSpec
+from simloc.scene.spec import CameraSpec, LightSpec, MaterialSpec, ObjectSpec, SceneSpec, object_transform
 
 MESH_MATERIAL = "mesh_default"  # procedural material of mesh files that bring no colours
 CAMERA_MODES = ("auto", "inside", "outside")
@@ -347,8 +347,6 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
         raise SimlocError(f"unknown camera mode {camera!r}; choose one of {', '.join(CAMERA_MODES)}")
     obj = ObjectSpec(type="mesh", name=path.stem, path=str(path), scale=opts.scale,
                      rotation_deg=up_rotation(path, up), material=MESH_MATERIAL)
-    from simloc.scene.build import object_transform
-
     T = object_transform(obj)
     meshes = []
     for p in load_mesh_parts(obj):

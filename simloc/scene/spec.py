@@ -9,7 +9,12 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+from scipy.spatial.transform import Rotation
+
 from simloc.errors import SimlocError
+from simloc.scene.shapes import TEMPLATES
+from simloc.scene.textures import TEXTURES
 
 CAMERA_VIEWS = ("outward", "inward", "ahead")
 
@@ -169,9 +174,6 @@ def load_scene_file(path: str | Path) -> SceneSpec:
 
 
 def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None) -> SceneSpec:
-    from simloc.scene.shapes import TEMPLATES
-    from simloc.scene.textures import TEXTURES
-
     top = _Keys(data, "", file)
     top.check_known({"name", "description", "seed", "split", "room", "materials", "objects",
                      "camera", "lighting", "texel_density", "double_sided"})
@@ -312,3 +314,11 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
     if spec.room is None and not spec.objects:
         raise SceneFileError(f"{file}: the scene has neither a [room] nor any [[objects]]")
     return spec
+
+
+def object_transform(obj: ObjectSpec) -> np.ndarray:
+    """(4, 4) object-to-world transform of an object: rotation (xyz Euler, degrees), then position."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", obj.rotation_deg, degrees=True).as_matrix()
+    T[:3, 3] = obj.position
+    return T

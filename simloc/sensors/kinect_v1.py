@@ -58,6 +58,7 @@ from simloc.sensors.base import (
     FrameContext,
     SensorModel,
 )
+from simloc.sensors.color_camera import COLOR_EFFECTS, ColorParams, simulate_color
 from simloc.sensors.noise import byte_normal, correlated_normal, upsample, upsample_gain
 
 DEPTH_EFFECTS = (
@@ -359,8 +360,6 @@ def simulate(
 # ---------------------------------------------------------------- the sensor
 
 def _split_params(kwargs: dict):
-    from simloc.sensors.color_camera import COLOR_EFFECTS, ColorParams
-
     depth_names = {f.name for f in fields(KinectV1Params)}
     color_names = {f.name for f in fields(ColorParams)} - {"off"}
     unknown = set(kwargs) - depth_names - color_names
@@ -408,8 +407,6 @@ class KinectV1Sensor(SensorModel):
         return simulate(depth_m, ctx.K_depth, self.depth_params, rng, ctx.material_flags)
 
     def color(self, rgb: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
-        from simloc.sensors.color_camera import simulate_color
-
         return simulate_color(rgb, ctx, self.color_params, rng)
 
 
