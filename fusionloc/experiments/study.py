@@ -29,7 +29,14 @@ import numpy as np
 from fusionloc.errors import FusionlocError
 from fusionloc.experiments.runs import train_and_evaluate
 from fusionloc.training.train import TrainConfig
-from simloc.format import atomic_write_json, atomic_write_text, read_depth_png, read_split
+from simloc.format import (
+    atomic_write_json,
+    atomic_write_text,
+    list_sequence_frames,
+    read_depth_png,
+    sequence_dir_name,
+    split_sequences,
+)
 
 log = logging.getLogger("fusionloc.experiments.study")
 
@@ -116,9 +123,8 @@ def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: 
 
 
 def valid_depth_fraction(root: Path, split: str = "test", samples: int = 30) -> float:
-    frames = []
-    for s in read_split(root / ("TestSplit.txt" if split == "test" else "TrainSplit.txt")):
-        frames += sorted((root / f"seq-{s:02d}").glob("frame-*.depth.png"))
+    frames = [ref.depth_path for s in split_sequences(root, split)
+              for ref in list_sequence_frames(root / sequence_dir_name(s), s)]
     pick = np.linspace(0, len(frames) - 1, min(samples, len(frames))).round().astype(int)
     return float(np.mean([(read_depth_png(frames[i]) > 0).mean() for i in pick]))
 

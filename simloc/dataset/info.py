@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 
 from simloc.errors import SimlocError
-from simloc.format import DatasetFormatError, read_depth_png, read_pose, read_split
+from simloc.format import (
+    SPLIT_FILES,
+    DatasetFormatError,
+    frame_stem,
+    pose_indices,
+    read_depth_png,
+    read_pose,
+    read_split,
+    sequence_dir_name,
+    sequence_numbers,
+)
 
 
 def summarize(root: str | Path, depth_samples: int = 20) -> dict:
@@ -17,19 +26,19 @@ def summarize(root: str | Path, depth_samples: int = 20) -> dict:
     root = Path(root)
     if not root.is_dir():
         raise SimlocError(f"{root}: no such dataset folder")
-    seq_dirs = sorted(d for d in root.iterdir() if d.is_dir() and re.fullmatch(r"seq-\d+", d.name))
-    if not seq_dirs:
+    seq_numbers = sequence_numbers(root)
+    if not seq_numbers:
         raise SimlocError(f"{root}: no seq-XX folders, so not a 7-Scenes-layout dataset")
     splits = {}
-    for name, key in (("TrainSplit.txt", "train"), ("TestSplit.txt", "test")):
+    for key, name in SPLIT_FILES.items():
         if (root / name).is_file():
             for s in read_split(root / name):
                 splits[s] = key
     seqs, positions, valid = [], [], []
-    for d in seq_dirs:
-        k = int(d.name.split("-")[1])
-        poses = sorted(d.glob("frame-*.pose.txt"))
-        idx = [int(p.name[6:12]) for p in poses]
+    for k in seq_numbers:
+        d = root / sequence_dir_name(k)
+        idx = pose_indices(d)
+        poses = [d / f"{frame_stem(i)}.pose.txt" for i in idx]
         contiguous = idx == list(range(len(idx)))
         T = np.stack([read_pose(p) for p in poses]) if poses else np.zeros((0, 4, 4))
         positions.append(T[:, :3, 3])

@@ -10,19 +10,23 @@ Two formats, both camera-to-world with an OpenCV camera (x right, y down, z forw
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from simloc.errors import SimlocError
-from simloc.format import DatasetFormatError, read_pose, read_split
+from simloc.format import (
+    DatasetFormatError,
+    frame_stem,
+    pose_indices,
+    read_pose,
+    read_split,
+    sequence_dir_name,
+    sequence_numbers,
+)
 from simloc.geometry import axis_angle_to_rotation, quaternion_to_rotation, rotation_to_quaternion
 from simloc.render.trajectory import SequencePlan
-
-_POSE_FILE = re.compile(r"^frame-(\d+)\.pose\.txt$")
-_SEQ_DIR = re.compile(r"^seq-(\d+)$")
 
 
 class TrajectoryError(SimlocError):
@@ -50,17 +54,12 @@ class Replay:
 def read_sevenscenes_sequence(folder: str | Path) -> Trajectory:
     """The pose files of a 7-Scenes sequence folder, in frame-number order."""
     folder = Path(folder)
-    files = []
-    for p in folder.iterdir():
-        m = _POSE_FILE.match(p.name)
-        if m:
-            files.append((int(m.group(1)), p))
-    if not files:
+    indices = pose_indices(folder)
+    if not indices:
         raise TrajectoryError(f"{folder}: no frame-XXXXXX.pose.txt files in this folder (expected a 7-Scenes "
                               f"sequence folder such as chess/seq-01)")
-    files.sort()
     try:
-        T = np.stack([read_pose(p) for _, p in files])
+        T = np.stack([read_pose(folder / f"{frame_stem(i)}.pose.txt") for i in indices])
     except DatasetFormatError as e:
         raise TrajectoryError(str(e)) from None
     return Trajectory(T, None, str(folder))
@@ -132,8 +131,7 @@ def load_replay(paths: list[str]) -> Replay:
     scene_split = None
     for p in paths:
         p = Path(p)
-        seqs = sorted((int(m.group(1)), d) for d in p.iterdir() if (m := _SEQ_DIR.match(d.name)) and d.is_dir()) \
-            if p.is_dir() else []
+        seqs = [(k, p / sequence_dir_name(k)) for k in sequence_numbers(p)] if p.is_dir() else []
         if seqs:
             if len(paths) > 1:
                 raise TrajectoryError(f"{p}: a 7-Scenes scene folder must be the only --trajectory")

@@ -1,7 +1,0 @@
-"""`python -m fusionloc` = the `fusionloc` command."""
-
-import sys
-
-from fusionloc.commands.cli import main
-
-sys.exit(main())

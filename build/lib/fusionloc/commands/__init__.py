@@ -1,1 +1,0 @@
-"""The `fusionloc` command line (`cli`)."""

@@ -1,1 +1,0 @@
-"""Evaluation: metrics, `fusionloc eval`, reports, plots and single-frame prediction."""

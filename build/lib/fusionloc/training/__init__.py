@@ -1,1 +1,0 @@
-"""Training: the training loop, single process or under torchrun (`train`)."""

@@ -1,1 +1,0 @@
-"""Subcommands of `simloc`; see simloc/cli.py for the protocol each module follows."""
