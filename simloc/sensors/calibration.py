@@ -20,17 +20,17 @@ from simloc.sensors.kinect_v1 import KinectV1Params, khoshelham_sigma, nguyen_ax
 
 STEP_DEPTHS = (1.5, 2.0, 2.6, 3.2)
 NOISE_BINS = ((1.0, 1.5), (1.5, 2.0), (2.0, 2.5), (2.5, 3.0), (3.0, 4.0))
-DEFAULT_REALDATA = Path(__file__).resolve().parents[3] / "shared" / "realdata"
 
 
 # ---------------------------------------------------------------- real frames
 
-def read_tum_depth(path: str | Path) -> np.ndarray:
-    """TUM RGB-D depth PNG: uint16, metres = value / 5000, 0 = invalid. Returns float32 metres."""
+def read_tum_depth(path: str | Path, depth_scale: float = 5000.0) -> np.ndarray:
+    """TUM RGB-D depth PNG: uint16, metres = value / 5000 (`depth_scale`), 0 = invalid.
+    Returns (H, W) float32 metres, 0 = invalid."""
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None or raw.dtype != np.uint16:
-        raise DatasetFormatError(f"{path}: not a 16-bit TUM depth PNG")
-    return (raw.astype(np.float32) / np.float32(5000.0)) * (raw > 0)
+    if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
+        raise DatasetFormatError(f"{path}: not a 16-bit single-channel depth PNG")
+    return (raw.astype(np.float32) / np.float32(depth_scale)) * (raw > 0)
 
 
 def read_nyu_raw_depth(path: str | Path) -> np.ndarray:
@@ -63,20 +63,58 @@ class RealFrame:
     note: str = ""
 
 
-def load_real_frames(root: str | Path = DEFAULT_REALDATA) -> list[RealFrame]:
-    root = Path(root)
-    tum = root / "tum-kinect-v1" / "TUM_depth.png"
-    nyu = root / "nyu-kinect-v1" / "NYU_depth.pgm"
-    missing = [str(p) for p in (tum, nyu) if not p.is_file()]
-    if missing:
-        raise FileNotFoundError(f"real Kinect v1 frames not found: {', '.join(missing)} "
-                                "(pass --realdata DIR, the folder of shared/realdata/SOURCES.md)")
-    K_tum = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])  # TUM default intrinsics
-    K_nyu = np.array([[582.62, 0, 313.04], [0, 582.69, 238.44], [0, 0, 1]])  # NYU raw depth camera
-    return [
-        RealFrame("TUM", read_tum_depth(tum), K_tum, "registered to colour"),
-        RealFrame("NYU", read_nyu_raw_depth(nyu), K_nyu, "raw"),
-    ]
+K_TUM = np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]])  # TUM RGB-D default intrinsics
+K_NYU = np.array([[582.62, 0, 313.04], [0, 582.69, 238.44], [0, 0, 1]])  # NYU Depth v2 raw depth camera
+# File names that a folder argument is searched for (in it and in its direct subfolders).
+KNOWN_FRAMES = {"TUM_depth.png": "TUM", "NYU_depth.pgm": "NYU"}
+EXAMPLE_FRAMES = "tests/data/tum-kinect-v1"  # the committed TUM RGB-D frame (CC BY 4.0)
+
+
+def find_real_frames(paths) -> list[Path]:
+    """The depth files among `paths`: a file is taken as it is; a folder contributes the
+    TUM_depth.png / NYU_depth.pgm inside it or in its direct subfolders (so a folder holding
+    tum-kinect-v1/ and nyu-kinect-v1/ gives both). Raises FileNotFoundError when nothing is found."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_file():
+            found.append(p)
+        elif p.is_dir():
+            hits = [p / n for n in KNOWN_FRAMES if (p / n).is_file()]
+            subdirs = sorted(q for q in p.iterdir() if q.is_dir())  # TUM before NYU, as KNOWN_FRAMES
+            hits += [q / n for n in KNOWN_FRAMES for q in subdirs if (q / n).is_file()]
+            if not hits:
+                raise FileNotFoundError(f"{p}: no real Kinect v1 depth frame in it "
+                                        f"(looked for {', '.join(KNOWN_FRAMES)} in it and its subfolders)")
+            found += hits
+        else:
+            raise FileNotFoundError(f"{p}: no such file or folder")
+    if not found:
+        raise FileNotFoundError("no real Kinect v1 frames given: pass depth files or folders, "
+                                f"e.g. `simloc calibrate {EXAMPLE_FRAMES}`")
+    return found
+
+
+def load_real_frames(paths, K: np.ndarray | None = None, depth_scale: float = 5000.0) -> list[RealFrame]:
+    """Read real Kinect v1 depth frames: a `.pgm` as NYU Depth v2 raw disparity, a `.png` as
+    uint16 depth in units of 1/`depth_scale` m (TUM RGB-D: 5000). `K` (3x3) overrides the
+    intrinsics, which default to TUM's (PNG) or NYU's raw depth camera (PGM)."""
+    frames: list[RealFrame] = []
+    for path in find_real_frames(paths):
+        suffix = path.suffix.lower()
+        if suffix == ".pgm":
+            depth, K_default, note = read_nyu_raw_depth(path), K_NYU, "raw"
+        elif suffix == ".png":
+            depth, K_default = read_tum_depth(path, depth_scale), K_TUM
+            note = "registered to colour" if path.name == "TUM_depth.png" else ""
+        else:
+            raise DatasetFormatError(f"{path}: expected a depth .png (uint16) or an NYU raw .pgm, got {suffix!r}")
+        name = KNOWN_FRAMES.get(path.name, path.stem)
+        if any(f.name == name for f in frames):
+            name = f"{name}-{len(frames) + 1}"
+        frames.append(RealFrame(name, depth, np.asarray(K if K is not None else K_default, float), note))
+    return frames
 
 
 # ---------------------------------------------------------------- comparable view
@@ -186,9 +224,12 @@ class Comparison:
     geometry: np.ndarray
 
 
-def calibrate(realdata: str | Path = DEFAULT_REALDATA, seed: int = 0,
-              params: KinectV1Params | None = None) -> list[Comparison]:
+def calibrate(realdata, seed: int = 0, params: KinectV1Params | None = None,
+              K: np.ndarray | None = None, depth_scale: float = 5000.0) -> list[Comparison]:
     """Measure every real frame and the model on its rebuilt geometry.
+
+    `realdata`: depth files or folders (see `find_real_frames`), or a list of them; `K` and
+    `depth_scale` as in `load_real_frames`.
 
     The model runs with right_columns off (a 7-Scenes trait, not the sensor's) and the full
     working range of the real frames (they hold depth beyond 4 m); the simulated depth is rounded
@@ -197,7 +238,7 @@ def calibrate(realdata: str | Path = DEFAULT_REALDATA, seed: int = 0,
     if params is None:
         params = KinectV1Params(max_depth=10.0, off=("right_columns",))
     out = []
-    for i, f in enumerate(load_real_frames(realdata)):
+    for i, f in enumerate(load_real_frames(realdata, K, depth_scale)):
         geo = geometry_from_real(f.depth_m)
         sim = simulate(geo, f.K, params, np.random.default_rng([seed, i]))
         sim = np.rint(sim * 1000.0).astype(np.float32) / np.float32(1000.0)

@@ -13,17 +13,17 @@ import pytest
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import write_box_dataset
 from simloc.format import DatasetFormatError, find_scenes, split_sequences
+from tests.conftest import realdata, write_bundlefusion_like_frames, write_vreloc_like_frame
 
-REAL = Path(__file__).resolve().parents[2].parent / "shared" / "realdata"
-if not REAL.is_dir():
-    REAL = Path("/work/shared/realdata")
+QUIRKY = {"vreloc-realsense": write_vreloc_like_frame, "bundlefusion-structure": write_bundlefusion_like_frames}
 
 
-def _scene_from_real(tmp_path: Path, folder: str, crlf_split: bool = True) -> Path:
-    root = tmp_path / folder
+def _scene_from_frames(tmp_path: Path, frames: Path, crlf_split: bool = True) -> Path:
+    """A one-sequence 7-Scenes scene around a folder of frames (linked, not copied)."""
+    root = tmp_path / ("scene-" + frames.name)
     seq = root / "seq-01"
     seq.mkdir(parents=True)
-    for f in sorted((REAL / folder).glob("frame-*")):
+    for f in sorted(frames.glob("frame-*")):
         os.symlink(f, seq / f.name)
     nl = "\r\n" if crlf_split else "\n"
     (root / "TrainSplit.txt").write_bytes(f"sequence1{nl}".encode())
@@ -31,11 +31,8 @@ def _scene_from_real(tmp_path: Path, folder: str, crlf_split: bool = True) -> Pa
     return root
 
 
-@pytest.mark.parametrize("folder,n", [("vreloc-realsense", 1), ("bundlefusion-structure", 2)])
-def test_reader_on_real_files(tmp_path, folder, n):
-    if not (REAL / folder).is_dir():
-        pytest.skip(f"{REAL / folder} not present")
-    r = SevenScenesReader(_scene_from_real(tmp_path, folder), "train")
+def _check_reader(root: Path, n: int) -> SevenScenesReader:
+    r = SevenScenesReader(root, "train")
     assert len(r) == n
     f = r.read(n - 1)
     assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
@@ -46,10 +43,26 @@ def test_reader_on_real_files(tmp_path, folder, n):
     np.testing.assert_allclose(f.T_world_cam[:3, :3] @ f.T_world_cam[:3, :3].T, np.eye(3), atol=1e-4)
     # no camera.json -> the 7-Scenes defaults
     assert r.rig.depth.fx == 585.0 and r.rig.color.fx == 525.0 and not r.rig.registered
+    return r
+
+
+@pytest.mark.parametrize("folder,n", [("vreloc-realsense", 1), ("bundlefusion-structure", 2)])
+def test_reader_on_files_with_the_quirks_of_other_datasets(tmp_path, folder, n):
+    """vReLoc (comma-separated poses, PNG colour) and BundleFusion (space-separated CRLF poses
+    without a final newline, JPEG colour, 3-digit exponents), generated with those quirks."""
+    written = QUIRKY[folder](tmp_path / folder, seed=1)
+    r = _check_reader(_scene_from_frames(tmp_path, tmp_path / folder), n)
+    np.testing.assert_array_equal(r.poses, np.asarray(written).reshape(n, 4, 4))  # every digit kept
+
+
+@pytest.mark.parametrize("folder,n", [("vreloc-realsense", 1), ("bundlefusion-structure", 2)])
+def test_reader_on_real_files(tmp_path, folder, n):
+    """The same on the real files (opt-in: SIMLOC_REALDATA=DIR)."""
+    _check_reader(_scene_from_frames(tmp_path, realdata(folder)), n)
 
 
 def test_vreloc_comma_pose_values(tmp_path):
-    r = SevenScenesReader(_scene_from_real(tmp_path, "vreloc-realsense"), "train")
+    r = SevenScenesReader(_scene_from_frames(tmp_path, realdata("vreloc-realsense")), "train")
     assert r.poses[0][0, 0] == pytest.approx(0.8292301536122672)
     assert r.poses[0][0, 1] == pytest.approx(-0.5587452442731206)
 

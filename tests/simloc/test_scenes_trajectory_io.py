@@ -122,15 +122,27 @@ def test_replay_renders_exactly_the_given_poses(tmp_path):
     assert p.returncode == 2 and "--frames cannot be combined with --trajectory" in p.stderr
 
 
-def test_real_pose_files_of_other_datasets_are_read():
-    """Pose files from real datasets in 7-Scenes naming: comma-separated (vReLoc) and
-    space-separated with CRLF and no final newline (BundleFusion)."""
-    from tests.conftest import REALDATA
+def test_pose_files_with_the_quirks_of_other_datasets_are_read(tmp_path):
+    """Pose files in 7-Scenes naming as other datasets write them, generated with their quirks:
+    comma-separated with 17 digits (vReLoc) and space-separated with CRLF, no final newline and
+    3-digit exponents (BundleFusion)."""
+    from tests.conftest import write_bundlefusion_like_frames, write_vreloc_like_frame
 
-    bf = REALDATA / "bundlefusion-structure"
-    vr = REALDATA / "vreloc-realsense"
-    if not bf.is_dir() or not vr.is_dir():
-        pytest.skip("realdata not available")
+    written = write_bundlefusion_like_frames(tmp_path / "bf", seed=2)
+    t = read_sevenscenes_sequence(tmp_path / "bf")
+    np.testing.assert_array_equal(t.T_world_cam, written)
+    np.testing.assert_array_equal(t.T_world_cam[0], np.eye(4))
+    assert b"e-00" in (tmp_path / "bf" / "frame-000001.pose.txt").read_bytes()
+    T = write_vreloc_like_frame(tmp_path / "vr", seed=2)
+    np.testing.assert_array_equal(read_sevenscenes_sequence(tmp_path / "vr").T_world_cam[0], T)
+
+
+def test_real_pose_files_of_other_datasets_are_read():
+    """The same on the real files (opt-in: SIMLOC_REALDATA=DIR)."""
+    from tests.conftest import realdata
+
+    bf = realdata("bundlefusion-structure")
+    vr = realdata("vreloc-realsense")
     t = read_sevenscenes_sequence(bf)
     assert t.T_world_cam.shape == (2, 4, 4)
     np.testing.assert_allclose(t.T_world_cam[0], np.eye(4), atol=1e-6)  # frame 0 is the identity
