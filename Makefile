@@ -6,7 +6,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo render test test-slow lint bench clean-venv sysdeps venv
+.PHONY: demo render test test-slow lint docs bench clean-venv sysdeps venv
 
 sysdeps:
 	@bash scripts/install_sysdeps.sh
@@ -38,6 +38,11 @@ test-slow: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check simloc fusionloc scenes tests benchmarks
+
+# The documentation site (MkDocs + Material, API reference by mkdocstrings) into site/;
+# --strict turns a broken link or a missing page into an error.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/render.py

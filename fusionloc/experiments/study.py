@@ -7,7 +7,7 @@ and evaluated on the test split: one row per (model, condition, seed) in results
 a table in results.md, a plot in results.png. Finished cells are kept when a killed study
 is run again.
 
-Conditions: NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near], e.g. `ideal`,
+Conditions: `NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near]`, e.g. `ideal`,
 `kinect_v1@2`, `kinect_v1@1:shadows=off`, `blur11`, `stereo`.
 """
 

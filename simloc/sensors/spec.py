@@ -8,7 +8,7 @@ from simloc.errors import ParameterError
 
 
 def parse_sensor_spec(spec: str) -> tuple[str, dict]:
-    """Parse NAME[@NOISE_SCALE][:EFFECT=off,...][,near] into (name, params) for get_sensor.
+    """Parse `NAME[@NOISE_SCALE][:EFFECT=off,...][,near]` into (name, params) for get_sensor.
 
     'kinect_v1@2:shadows=off,grazing=off' -> ('kinect_v1', {'noise_scale': 2.0,
     'off': ['shadows', 'grazing']}). An effect set to 'on' is simply not switched off;

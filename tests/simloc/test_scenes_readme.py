@@ -1,4 +1,4 @@
-"""The README's complete scene-file example parses, builds and plans trajectories in free space."""
+"""The complete scene-file example of docs/scenes.md parses, builds and plans trajectories in free space."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ from simloc.scene.spec import load_scene_file
 from tests.conftest import ROOT
 
 
-def test_readme_scene_file_example_builds(tmp_path):
-    text = (ROOT / "README.md").read_text()
-    section = text[text.index("### Scene files"):]
+def test_docs_scene_file_example_builds(tmp_path):
+    text = (ROOT / "docs" / "scenes.md").read_text()
+    section = text[text.index("## Scene files"):]
     example = re.search(r"```toml\n(.*?)```", section, re.S).group(1)
     (tmp_path / "meshes").mkdir()
     chair = trimesh.creation.box(extents=[45.0, 45.0, 90.0])  # centimetres, as the example's scale says
