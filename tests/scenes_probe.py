@@ -49,7 +49,7 @@ def _path_stats(built, trajs):
 
 def _coverage(trajs, test_ids, dist_m=0.5, angle_deg=30.0):
     """Fraction of test poses that have a training pose within dist_m whose optical axis is
-    within angle_deg (test sequences revisit the training space and views, DESIGN §6), and the
+    within angle_deg (test sequences must revisit the training space and views), and the
     median distance from a test position to the nearest training position (not copies)."""
     from scipy.spatial import cKDTree
 
@@ -163,7 +163,7 @@ def main(argv=None):
     args = json.loads((argv or sys.argv)[1])
     fn = {"scenes": probe_scenes, "mesh": probe_mesh, "view": probe_view}[args["mode"]]
     res = fn(args)
-    if "torch" in sys.modules:  # this process renders: it must never hold torch (DESIGN §6)
+    if "torch" in sys.modules:  # this process renders: it must never hold torch (triton's LLVM vs Mesa's llvmpipe)
         raise RuntimeError("torch was imported in a rendering process")
     print(json.dumps(res))
 

@@ -2,7 +2,7 @@
 registration of depth to the colour camera.
 
 Points follow the OpenCV camera frame of the depth camera: x = z (u - cx) / fx,
-y = z (v - cy) / fy, z = D(u, v), metres, valid pixels only (DESIGN §5). The maths of the
+y = z (v - cy) / fy, z = D(u, v), metres, valid pixels only (depth 0 = invalid). The maths of the
 back-projection is kornia's `depth_to_3d_v2`.
 """
 

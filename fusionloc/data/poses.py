@@ -1,6 +1,6 @@
 """Pose parametrisation for regression: log-quaternions and translation normalisation.
 
-Quaternions are (w, x, y, z) with w >= 0 (DESIGN §2). The log-quaternion of a unit
+Quaternions are (w, x, y, z) with w >= 0 (the project's convention, docs/format.md). The log-quaternion of a unit
 quaternion q = (w, v) is `(v / |v|) * arccos(w)` (zero when v = 0), so |log q| is half the
 rotation angle; `qexp` is its inverse. Both exist for numpy arrays and torch tensors.
 """

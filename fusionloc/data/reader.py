@@ -1,6 +1,6 @@
 """The 7-Scenes dataset reader: splits, frame lists, poses, colour and depth, intrinsics.
 
-Reads the real Microsoft 7-Scenes and simloc's output the same way (DESIGN §3). Pose files
+Reads the real Microsoft 7-Scenes and simloc's output the same way (the format: docs/format.md). Pose files
 may be tab- (with a trailing tab), comma- or space-separated, with CRLF and 3-digit
 exponents; depth PNGs are uint16 millimetres with 0 and 65535 both invalid. Intrinsics come
 from `camera.json` when present, else the 7-Scenes defaults (depth f = 585, colour f = 525,

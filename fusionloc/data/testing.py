@@ -70,7 +70,7 @@ def render_box_frame(T_world_cam: np.ndarray, intr: PinholeIntrinsics, width: in
 
 def tour_poses(n: int, rng: np.random.Generator, room=ROOM, jitter: float = 0.15) -> np.ndarray:
     """(n, 4, 4) T_world_cam along one loop around the room centre looking at the far walls,
-    perturbed by `jitter` metres (so sequences revisit the same space, DESIGN §6)."""
+    perturbed by `jitter` metres (so test sequences revisit the training space, as a regressor needs)."""
     sx, sy, sz = room
     s = np.linspace(0, 2 * np.pi, n, endpoint=False) + rng.uniform(0, 0.2)
     out = []

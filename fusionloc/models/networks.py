@@ -6,7 +6,7 @@ log-quaternion (3). Inputs (present in the batch when a model lists them in `inp
   depth_image  (B, 3, S, S) jet colour map of depth, normalised the same way
   points       (B, N, 3) pseudo-LiDAR points, metres, depth-camera frame
 Dropout sits in nn.Dropout modules, so it is off in eval() (the AtLoc/MapNet bug of
-calling F.dropout without training=self.training, DESIGN §5, cannot happen).
+calling F.dropout without training=self.training, which keeps dropout on at test time, cannot happen).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 conversion to pyrender's OpenGL camera is `simloc.geometry.opencv_to_opengl`.
 
 Import this module only in processes that render (render workers). Where torch must live in
-the same process, import torch first (DESIGN §6: triton's LLVM and Mesa's llvmpipe clash).
+the same process, import torch first (triton's LLVM and Mesa's llvmpipe crashed when OpenGL came first).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Every sequence walks the scene's tour (a closed loop of waypoints) from its own starting
 point, with its own smooth perturbations of position, speed and view direction, so that
 test sequences revisit the space and viewing directions of the training sequences without
-repeating them (DESIGN §6). The camera looks outwards from the tour at the scene's content,
+repeating them (random walks would not generalise). The camera looks outwards from the tour at the scene's content,
 towards its look-at targets when the scene gives them.
 """
 

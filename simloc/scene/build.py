@@ -1,7 +1,7 @@
 """Building a scene: from a `SceneSpec` to one merged, textured, light-baked mesh for the
 renderer, plus the free space that trajectories are planned in.
 
-Speed comes from few draw calls (DESIGN §6): every surface gets its own region ("chart") of
+Speed comes from few draw calls (llvmpipe pays per draw call and light): every surface gets its own region ("chart") of
 one texture atlas, so the whole scene is a single primitive. Lighting (ambient + Lambert point
 lights, no cast shadows) is baked into vertex colours and the scene is drawn with
 `RenderFlags.FLAT`. The vertex alpha carries the material flags (IR-absorbing, specular) that

@@ -1,5 +1,5 @@
 """Scene files (TOML): parsing into a `SceneSpec`, with errors that name the file, the key and
-what was expected. The format is documented in the README; `scenes/room.toml` is a complete
+what was expected. The format is documented in docs/scenes.md; `scenes/room.toml` is a complete
 example.
 """
 

@@ -2,7 +2,7 @@
 `kinect_v1` sensor, whose colour side is `simloc.sensors.color_camera`.
 
 Effects, in the order they are applied, each switchable by name (`off=("shadows",)`) and
-each with its source (DESIGN.md §4):
+each with its source (the table in docs/sensors.md gives the formulas and defaults):
 
 - ``lateral``: per-pixel shift of the sampling position, Gaussian with Nguyen et al. (2012)'s
   lateral sigma_L = 0.8 + 0.035 theta / (pi/2 - theta) px, spatially correlated over the

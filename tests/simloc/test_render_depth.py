@@ -85,7 +85,7 @@ def test_material_flags_mark_the_tv_screen(renderer):
 
 
 def test_torch_and_torchvision_then_opengl_in_one_process_renders():
-    """DESIGN §6: importing torch(vision) first, then creating the OSMesa context, must work."""
+    """Importing torch(vision) first, then creating the OSMesa context, must work (the other order crashed)."""
     import subprocess
     import sys
 

@@ -18,7 +18,7 @@ from simloc.render.sim7 import REAL_TOTAL, SIM7, sim7_frames
 from simloc.scene.library import resolve_scene
 from tests.conftest import ROOT, run_cli
 
-# DESIGN §3: the official splits (train / test sequence numbers) of the real scenes
+# the official splits (train / test sequence numbers) of the real scenes (docs/format.md)
 REAL_SPLITS = {
     "chess": ([1, 2, 4, 6], [3, 5]), "fire": ([1, 2], [3, 4]), "heads": ([2], [1]),
     "office": ([1, 3, 4, 5, 8, 10], [2, 6, 7, 9]), "pumpkin": ([2, 3, 6, 8], [1, 7]),
@@ -124,7 +124,7 @@ def test_stairs_hide_depth_behind_their_steps():
 
 
 def test_test_sequences_revisit_the_training_space_without_copying_it(probe):
-    """DESIGN §6: a test pose should have a training pose within 0.5 m looking within 30 degrees,
+    """A test pose should have a training pose within 0.5 m looking within 30 degrees (revisits),
     yet test paths are their own (centimetres from the nearest training position, not zero)."""
     for name, r in probe.items():
         assert r["test_covered"] >= 0.9, (name, r["test_covered"])
