@@ -30,6 +30,8 @@ nav:
 not_in_nav: |
   fusionloc/demo_report.md
   study/*.md
+  *-notes.md
+  synthetic-then-real-twins.md
 
 validation:
   omitted_files: warn
