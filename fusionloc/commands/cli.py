@@ -23,6 +23,31 @@ from simloc.errors import SimlocError
 DEFAULTS_NOTE = "defaults are the paper's recipe"
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error: `fusionloc CMD: error: argument --flag: ...` (the usage
+    is one `--help` away), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def int_in(lo: int, hi: int | None = None):
+    """argparse type: an integer in [lo, hi]; the message gives the allowed range."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            v = None
+        if v is None or v < lo or (hi is not None and v > hi):
+            want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}")
+        return v
+
+    parse.__name__ = "int"
+    return parse
+
+
 def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
     """Options shared by `train` and `protocol`."""
     if per_run:
@@ -179,10 +204,9 @@ def cmd_protocol(a) -> int:
 
     cfg = train_config_from_args(a)
     models = [m.strip() for m in a.models.split(",") if m.strip()]
-    from fusionloc.models import MODELS
+    from fusionloc.experiments.runs import check_models
 
-    for m in models:
-        MODELS.get(m)  # unknown names fail before any training
+    check_models(models)  # unknown names fail before any training
     path = run_protocol(a.root, models, cfg, a.out)
     print(path.read_text(), end="")
     return 0
@@ -210,9 +234,9 @@ def add_study_parser(sub, formatter_class) -> None:
     s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
     s.add_argument("--depth", default=study_module.DEFAULT_DEPTH,
                    help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]")
-    s.add_argument("--seeds", type=int, default=1, help="training seeds per cell (mean and spread reported)")
+    s.add_argument("--seeds", type=int_in(1), default=1, help="training seeds per cell (mean and spread reported)")
     s.add_argument("--out", default="runs/study")
-    s.add_argument("--degrade-workers", type=int, default=2, help="processes making each condition's dataset")
+    s.add_argument("--degrade-workers", type=int_in(0), default=2, help="processes making each condition's dataset")
     add_train_options(s, per_run=False)
     s.set_defaults(_run=cmd_study)
 
@@ -231,7 +255,7 @@ def cmd_study(a) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
-    p = argparse.ArgumentParser(prog="fusionloc", description="Train and evaluate FusionLoc "
+    p = _Parser(prog="fusionloc", description="Train and evaluate FusionLoc "
                                 "and its baselines on datasets in the 7-Scenes layout.")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -247,9 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--split", default="test", choices=["train", "test", "all"])
     e.add_argument("--out", default=None, help="default: <checkpoint folder>/eval_<split>")
     e.add_argument("--device", default="cpu")
-    e.add_argument("--batch-size", type=int, default=32)
-    e.add_argument("--workers", type=int, default=2)
-    e.add_argument("--max-frames", type=int, default=None)
+    e.add_argument("--batch-size", type=int_in(1), default=32)
+    e.add_argument("--workers", type=int_in(0), default=2)
+    e.add_argument("--max-frames", type=int_in(1), default=None)
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(_run=cmd_eval)
 
@@ -283,18 +307,18 @@ def build_parser() -> argparse.ArgumentParser:
     dm = sub.add_parser("demo", help="the main job: render room, train three models, report",
                         formatter_class=fmt)
     dm.add_argument("--out", default=d.out)
-    dm.add_argument("--frames", type=int, default=d.frames, help="frames rendered in all")
-    dm.add_argument("--sequences", type=int, default=d.sequences, help="one of them is the test")
-    dm.add_argument("--width", type=int, default=d.width)
-    dm.add_argument("--height", type=int, default=d.height)
-    dm.add_argument("--epochs", type=int, default=d.epochs)
-    dm.add_argument("--image-size", type=int, default=d.image_size)
-    dm.add_argument("--points", type=int, default=d.points)
-    dm.add_argument("--train-frames", type=int, default=d.train_frames,
+    dm.add_argument("--frames", type=int_in(2), default=d.frames, help="frames rendered in all")
+    dm.add_argument("--sequences", type=int_in(2), default=d.sequences, help="one of them is the test")
+    dm.add_argument("--width", type=int_in(16), default=d.width)
+    dm.add_argument("--height", type=int_in(16), default=d.height)
+    dm.add_argument("--epochs", type=int_in(1), default=d.epochs)
+    dm.add_argument("--image-size", type=int_in(8), default=d.image_size)
+    dm.add_argument("--points", type=int_in(1), default=d.points)
+    dm.add_argument("--train-frames", type=int_in(1), default=d.train_frames,
                     help="evenly spaced training frames used")
     dm.add_argument("--models", default=d.models)
-    dm.add_argument("--seed", type=int, default=d.seed)
-    dm.add_argument("--workers", type=int, default=d.workers)
+    dm.add_argument("--seed", type=int_in(0), default=d.seed)
+    dm.add_argument("--workers", type=int_in(0), default=d.workers)
     dm.add_argument("--device", default=d.device)
     dm.add_argument("--no-progress", action="store_true")
     dm.set_defaults(_run=cmd_demo)

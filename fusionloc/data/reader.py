@@ -108,14 +108,22 @@ class SevenScenesReader:
     def read(self, i: int) -> Frame:
         """Decode frame i. Raises DatasetFormatError naming a missing/corrupt file."""
         ref = self.frames[i]
+        size = (self.rig.height, self.rig.width)
+        camera = (self.root / "camera.json" if (self.root / "camera.json").is_file()
+                  else "the 7-Scenes default, no camera.json")
         color = read_color(ref.color_path) if self.load_color else None
+        if color is not None and color.shape[:2] != size:
+            raise DatasetFormatError(
+                f"{ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]}, camera says "
+                f"{self.rig.width}x{self.rig.height} ({camera}); colour and depth must be of that size"
+            )
         depth = None
         if self.load_depth:
             depth = read_depth_png(ref.depth_path, scale=self.rig.depth_scale)
-            if depth.shape != (self.rig.height, self.rig.width):
+            if depth.shape != size:
                 raise DatasetFormatError(
                     f"{ref.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]}, camera says "
-                    f"{self.rig.width}x{self.rig.height}"
+                    f"{self.rig.width}x{self.rig.height} ({camera})"
                 )
         return Frame(ref, color, depth, self.poses[i])
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusionloc.data.checks import check_output_dir
 from fusionloc.data.dataset import PoseDataset
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.evaluation.inference import predict_dataset, resolve_device
@@ -63,14 +64,16 @@ def evaluate(cfg: EvalConfig) -> dict:
     model = model_from_checkpoint(ckpt, cfg.checkpoint)
     device = resolve_device(cfg.device)
     model.to(device)
-    dcfg, norm = configs_from_checkpoint(ckpt)
+    dcfg, norm = configs_from_checkpoint(ckpt, cfg.checkpoint)
     dcfg.cache = False
     root = Path(cfg.data)
     reader = SevenScenesReader(root, cfg.split, skip_bad=dcfg.skip_bad, max_frames=cfg.max_frames)
+    # the output folder must be writable before the (long) inference, not after it
+    out = check_output_dir(Path(cfg.out) if cfg.out
+                           else Path(cfg.checkpoint).parent / f"eval_{cfg.split}")
     ds = PoseDataset(reader, model.inputs, dcfg, norm, train=False, seed=int(ckpt.get("seed", 0)))
     res = predict_dataset(model, ds, device, cfg.batch_size, cfg.workers, cfg.progress,
                           desc=f"eval {ckpt['model']}")
-    out = Path(cfg.out) if cfg.out else Path(cfg.checkpoint).parent / f"eval_{cfg.split}"
     out.mkdir(parents=True, exist_ok=True)
 
     refs = [reader.frames[i] for i in res["index"]]

@@ -24,6 +24,24 @@ from simloc.format import (
 )
 
 
+def check_frame_size(rig: CameraRig, color: np.ndarray | None, depth: np.ndarray | None,
+                     color_name: str | None = None, depth_name: str | None = None,
+                     camera_name: str | None = None) -> None:
+    """Colour (H, W, 3) and depth (H, W) must both be of the camera's size: ConfigError naming
+    the file (when given) and both sizes otherwise."""
+    cam = f"{rig.width}x{rig.height}"
+    where = camera_name or "the checkpoint's camera"
+    if depth is not None and depth.shape != (rig.height, rig.width):
+        raise ConfigError(
+            f"{depth_name or 'depth'}: depth is {depth.shape[1]}x{depth.shape[0]} but {where} is "
+            f"{cam}; pass --camera with this frame's camera.json")
+    if color is not None and color.shape[:2] != (rig.height, rig.width):
+        also = " (as the depth image is)" if depth is not None else ""
+        raise ConfigError(
+            f"{color_name or 'colour'}: colour image is {color.shape[1]}x{color.shape[0]} but "
+            f"{where} is {cam}{also}; colour and depth must be of the camera's size")
+
+
 @dataclass
 class Predictor:
     """A loaded checkpoint, ready for frames. `rig`: the camera of the frames (default: the
@@ -53,10 +71,7 @@ class Predictor:
     def predict(self, color: np.ndarray | None, depth: np.ndarray | None) -> np.ndarray:
         """color (H, W, 3) uint8 RGB, depth (H, W) float32 metres -> T_world_cam (4, 4)."""
         dcfg, norm = configs_from_checkpoint(self.ckpt)
-        if depth is not None and depth.shape != (self.rig.height, self.rig.width):
-            raise ConfigError(
-                f"depth is {depth.shape[1]}x{depth.shape[0]} but the camera is "
-                f"{self.rig.width}x{self.rig.height}; pass --camera with this frame's camera.json")
+        check_frame_size(self.rig, color, depth)
         dec = decode_frame(color, depth, self.rig, self.model.inputs, dcfg)
         rng = np.random.default_rng([int(self.ckpt.get("seed", 0))])
         sample = make_sample(dec, dcfg, rng, train=False)
@@ -78,4 +93,5 @@ def predict_files(checkpoint: str, color: str | None, depth: str | None,
     d = None
     if depth and needs & {"points", "depth_image"}:
         d = read_depth_png(depth, scale=p.rig.depth_scale)
+    check_frame_size(p.rig, c, d, color, depth, camera)
     return p.predict(c, d)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fusionloc.data.checks import check_metrics
 from fusionloc.errors import FusionlocError
 from simloc.format import atomic_write_json, atomic_write_text
 
@@ -46,13 +47,22 @@ def find_metrics(paths: list[str | Path]) -> list[Path]:
     return found
 
 
+def read_metrics(path: str | Path) -> dict:
+    """A metrics.json written by `fusionloc eval`, checked against its expected shape.
+    Raises FusionlocError naming the file (and the field) when it is unreadable or malformed."""
+    path = Path(path)
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise FusionlocError(f"{path}: cannot read metrics ({e})") from None
+    check_metrics(m, str(path))
+    return m
+
+
 def collect(paths: list[str | Path]) -> list[dict]:
     rows = []
     for f in find_metrics(paths):
-        try:
-            m = json.loads(f.read_text())
-        except (OSError, ValueError) as e:
-            raise FusionlocError(f"{f}: cannot read metrics ({e})") from None
+        m = read_metrics(f)
         ds = m.get("dataset", {})
         rows.append({"scene": ds.get("scene", f.parent.name), "synthetic": ds.get("synthetic", True),
                      "model": m.get("model", "?"), "split": m.get("split", "test"),

@@ -13,12 +13,14 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from fusionloc.data.checks import check_output_dir
 from fusionloc.data.dataset import DataConfig
 from fusionloc.data.pointcloud import SamplingConfig
 from fusionloc.data.transforms import ImageConfig
 from fusionloc.errors import FusionlocError
 from fusionloc.evaluation.plots import plot_training_curves
 from fusionloc.experiments.protocol import run_protocol
+from fusionloc.experiments.runs import check_models
 from fusionloc.models import ModelConfig
 from fusionloc.models.pointnet2 import PointNetConfig
 from fusionloc.training.train import TrainConfig
@@ -87,7 +89,19 @@ def demo_train_config(cfg: DemoConfig) -> TrainConfig:
     )
 
 
+def check_demo_config(cfg: DemoConfig) -> list[str]:
+    """The models and sizes are usable and --out is writable, before anything is rendered;
+    returns the model names."""
+    models = [m.strip() for m in cfg.models.split(",") if m.strip()]
+    check_models(models)
+    if cfg.frames < cfg.sequences:
+        raise FusionlocError(f"--frames {cfg.frames}: fewer frames than --sequences {cfg.sequences}")
+    check_output_dir(cfg.out)
+    return models
+
+
 def run_demo(cfg: DemoConfig) -> Path:
+    models = check_demo_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     data_root = out / "data"
@@ -96,7 +110,6 @@ def run_demo(cfg: DemoConfig) -> Path:
     render_room(cfg, data_root / "room")
     timings["render_s"] = time.time() - t0
     t1 = time.time()
-    models = [m.strip() for m in cfg.models.split(",") if m.strip()]
     report = run_protocol(data_root, models, demo_train_config(cfg), out / "runs")
     timings["train_eval_s"] = time.time() - t1
     for m in models:

@@ -5,16 +5,27 @@ eval_test/metrics.json exists) is skipped, an interrupted one resumes from last.
 from __future__ import annotations
 
 import copy
-import json
 import logging
 from pathlib import Path
 
 from fusionloc.errors import FusionlocError
 from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+from fusionloc.evaluation.report import read_metrics
+from fusionloc.models import MODELS
 from fusionloc.models.checkpoint import CheckpointError, load_checkpoint
 from fusionloc.training.train import TrainConfig, train
 
 log = logging.getLogger("fusionloc.experiments.runs")
+
+
+def check_models(models: list[str], flag: str = "--models") -> None:
+    """Every model name is known: checked before anything is rendered, degraded or trained."""
+    known = ", ".join(MODELS.names())
+    if not models:
+        raise FusionlocError(f"{flag}: no model given; known: {known}")
+    for m in models:
+        if m not in MODELS.names():
+            raise FusionlocError(f"{flag}: unknown model {m!r}; known: {known}")
 
 
 def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str | Path,
@@ -27,7 +38,7 @@ def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str
     ev = run / "eval_test"
     if (ev / "metrics.json").is_file():
         log.info("%s / %s: done, skipped", Path(data).name, model)
-        return json.loads((ev / "metrics.json").read_text())
+        return read_metrics(ev / "metrics.json")
     cfg = copy.deepcopy(base)
     cfg.data, cfg.model, cfg.out = str(data), model, str(run)
     cfg.resume = False

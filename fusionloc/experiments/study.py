@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fusionloc.data.checks import check_output_dir
 from fusionloc.errors import FusionlocError
-from fusionloc.experiments.runs import train_and_evaluate
+from fusionloc.experiments.runs import check_models, train_and_evaluate
 from fusionloc.training.train import TrainConfig
 from simloc.format import (
     atomic_write_json,
@@ -137,9 +138,13 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
         raise StudyError(f"{src}: not a simloc dataset (no manifest.json); a study degrades its ideal depth")
     if seeds < 1:
         raise StudyError(f"--seeds must be at least 1, got {seeds}")
+    check_models(models)
+    if not conditions:
+        raise StudyError("--depth: no depth condition given")
     conds = [parse_condition(c) for c in conditions]
     if len({c.slug for c in conds}) != len(conds):
         raise StudyError("depth conditions repeat")
+    check_output_dir(out)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "study.json", {"data": str(src.resolve()), "models": models, "depth": conditions,

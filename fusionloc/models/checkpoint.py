@@ -11,6 +11,7 @@ from pathlib import Path
 
 import torch
 
+from fusionloc.data.checks import RecordShapeError, check_checkpoint_dict
 from fusionloc.data.dataset import DataConfig
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.errors import FusionlocError
@@ -29,7 +30,12 @@ def save_checkpoint(path: str | os.PathLike, ckpt: dict) -> None:
     the complete new one."""
     buf = io.BytesIO()
     torch.save({"format": FORMAT, **ckpt}, buf)
-    atomic_write_bytes(path, buf.getvalue())
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError as e:  # e.g. disk full: say which file could not be written
+        if e.filename is None:
+            raise OSError(e.errno, f"cannot write checkpoint ({e.strerror or e})", str(path)) from None
+        raise
 
 
 def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) -> dict:
@@ -37,6 +43,10 @@ def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) ->
     Raises CheckpointError naming the file when it is missing, corrupt, not a fusionloc
     checkpoint, or (with expect_model) of another model."""
     path = Path(path)
+    if path.is_dir():
+        inside = [p.name for p in (path / "best.pt", path / "last.pt") if p.is_file()]
+        hint = f"; pass {path / inside[0]}" if inside else ""
+        raise CheckpointError(f"{path}: is a folder, not a checkpoint file{hint}")
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
     try:
@@ -50,6 +60,10 @@ def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) ->
     for key in ("model", "model_config", "data_config", "normalization", "state_dict"):
         if key not in ckpt:
             raise CheckpointError(f"{path}: checkpoint lacks {key!r}")
+    try:
+        check_checkpoint_dict(ckpt, str(path))
+    except RecordShapeError as e:
+        raise CheckpointError(str(e)) from None
     if expect_model is not None and ckpt["model"] != expect_model:
         raise CheckpointError(
             f"{path}: checkpoint is of model {ckpt['model']!r}, but {expect_model!r} was asked for"
@@ -59,7 +73,10 @@ def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) ->
 
 def model_from_checkpoint(ckpt: dict, source: str = "checkpoint") -> PoseModel:
     """Rebuild the model (no pretrained download: the weights come from the checkpoint)."""
-    cfg = ModelConfig.from_dict(ckpt["model_config"])
+    try:
+        cfg = ModelConfig.from_dict(ckpt["model_config"])
+    except (TypeError, ValueError, KeyError) as e:
+        raise CheckpointError(f"{source}: field 'model_config' is malformed ({e})") from None
     cfg.pretrained = "none-quiet"
     model = build_model(ckpt["model"], cfg)
     try:
@@ -69,6 +86,10 @@ def model_from_checkpoint(ckpt: dict, source: str = "checkpoint") -> PoseModel:
     return model
 
 
-def configs_from_checkpoint(ckpt: dict) -> tuple[DataConfig, PoseNormalization]:
-    return DataConfig.from_dict(ckpt["data_config"]), PoseNormalization.from_dict(
-        ckpt["normalization"])
+def configs_from_checkpoint(ckpt: dict, source: str = "checkpoint"
+                            ) -> tuple[DataConfig, PoseNormalization]:
+    try:
+        return DataConfig.from_dict(ckpt["data_config"]), PoseNormalization.from_dict(
+            ckpt["normalization"])
+    except (TypeError, ValueError, KeyError, AttributeError) as e:
+        raise CheckpointError(f"{source}: field 'data_config' is malformed ({e})") from None

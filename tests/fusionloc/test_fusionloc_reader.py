@@ -150,6 +150,14 @@ def test_wrong_depth_size(scene):
     _expect(scene, "frame-000000.depth.png: depth is 10x10, camera says 80x60")
 
 
+def test_wrong_colour_size(scene):
+    """A colour image of another size than camera.json and the depth images is refused."""
+    from simloc.format import write_color_png
+
+    write_color_png(scene / "seq-01" / "frame-000000.color.png", np.zeros((60, 100, 3), np.uint8))
+    _expect(scene, "frame-000000.color.png: colour image is 100x60, camera says 80x60")
+
+
 def test_malformed_camera_json(scene):
     (scene / "camera.json").write_text('{"width": 80}')
     _expect(scene, "camera.json: malformed camera description")

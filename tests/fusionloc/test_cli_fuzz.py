@@ -1,0 +1,198 @@
+"""The standing fuzz test of the `fusionloc` command line: a table of bad inputs (issue 12's
+cases and the ones handled before), each run in-process through `fusionloc.commands.cli.main`.
+Every case must exit with status 2, print exactly one line on stderr that names the flag or
+file, show no traceback, and leave the working folder (inputs and outputs) unchanged."""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fusionloc.commands.cli import main
+from fusionloc.data.dataset import DataConfig
+from fusionloc.data.poses import PoseNormalization
+from fusionloc.data.testing import write_box_dataset
+from fusionloc.models import ModelConfig, build_model
+from fusionloc.models.checkpoint import save_checkpoint
+from fusionloc.models.pointnet2 import PointNetConfig
+from simloc.format import read_camera_json, write_color_png, write_depth_png
+
+TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "16", "--fusion-dim", "16",
+        "--point-net", "small", "--points", "64", "--image-size", "32", "--batch-size", "4",
+        "--workers", "0", "--no-progress"]
+
+
+def tiny_checkpoint(path: Path, scene: Path, model: str = "fusionloc", **overrides) -> Path:
+    """An untrained but complete checkpoint (what `fusionloc train` writes), made in well under
+    a second; `overrides` replace fields to make it malformed."""
+    mcfg = ModelConfig(backbone="resnet18", pretrained="none-quiet", feat_dim=16, fusion_dim=16,
+                       point=PointNetConfig.small())
+    net = build_model(model, mcfg)
+    dcfg = DataConfig()
+    dcfg.image.resize, dcfg.image.crop = 36, 32
+    dcfg.sampling.num_points = 64
+    ck = {"model": model, "model_config": mcfg.to_dict(), "data_config": dcfg.to_dict(),
+          "normalization": PoseNormalization((0.0, 0.0, 1.0), 1.0).to_dict(),
+          "rig": read_camera_json(scene / "camera.json").to_json(),
+          "state_dict": net.state_dict(), "epoch": 0, "seed": 0}
+    ck.update(overrides)
+    save_checkpoint(path, ck)
+    return path
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """Inputs shared by all cases (never written by them): a box scene, a checkpoint, frames."""
+    root = tmp_path_factory.mktemp("fuzz")
+    scene = write_box_dataset(root / "box", frames=3, seed=3)
+    (root / "run").mkdir()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ck = tiny_checkpoint(root / "run" / "best.pt", scene)
+        tiny_checkpoint(root / "bad_norm.pt", scene, normalization=[0, 0, 1])
+        tiny_checkpoint(root / "bad_mcfg.pt", scene, model_config={"backbone": "resnet18", "colour": 1})
+    torch.save({"weights": torch.zeros(1)}, root / "other.pt")
+    (root / "corrupt.pt").write_bytes(b"\x00not a checkpoint")
+    # a colour image of another size than the depth image and camera.json (80x60)
+    write_color_png(root / "big.color.png", np.zeros((90, 120, 3), np.uint8))
+    write_depth_png(root / "big.depth.png", np.ones((90, 120), np.float32))
+    bigc = write_box_dataset(root / "bigcolour", frames=2, seed=4)
+    write_color_png(bigc / "seq-03" / "frame-000001.color.png", np.zeros((60, 100, 3), np.uint8))
+    # metrics.json of the wrong shape
+    for name, obj in {"list": [1, 2], "str_field": {"frames": 3, "median_translation_m": "0.1",
+                                                    "median_rotation_deg": 1.0, "mean_translation_m": 0.1,
+                                                    "mean_rotation_deg": 1.0},
+                      "missing": {"frames": 3, "median_translation_m": 0.1}}.items():
+        (root / "metrics" / name).mkdir(parents=True)
+        (root / "metrics" / name / "metrics.json").write_text(json.dumps(obj))
+    (root / "metrics" / "notjson").mkdir()
+    (root / "metrics" / "notjson" / "metrics.json").write_text("{nope")
+    # something that looks like a simloc dataset to `fusionloc study` (it fails before using it)
+    (root / "simds").mkdir()
+    (root / "simds" / "manifest.json").write_text(json.dumps({"complete": True}))
+    (root / "afile").write_text("I am a file\n")
+    return {"root": root, "scene": scene, "ck": ck, "bigc": bigc}
+
+
+def _snapshot(root: Path) -> dict:
+    return {str(p.relative_to(root)): (hashlib.sha1(p.read_bytes()).hexdigest() if p.is_file() else "dir")
+            for p in sorted(root.rglob("*"))}
+
+
+S, C, R = "{scene}", "{ck}", "{root}"
+# (id, argv, text the one stderr line must contain)
+CASES = [
+    # eval: numeric options out of range, at parse time
+    ("eval-batch-0", ["eval", "--data", S, "--checkpoint", C, "--batch-size", "0"], "--batch-size"),
+    ("eval-batch-abc", ["eval", "--data", S, "--checkpoint", C, "--batch-size", "abc"], "--batch-size"),
+    ("eval-workers-neg", ["eval", "--data", S, "--checkpoint", C, "--workers", "-1"], "--workers"),
+    ("eval-max-frames-0", ["eval", "--data", S, "--checkpoint", C, "--max-frames", "0"], "--max-frames"),
+    ("eval-split", ["eval", "--data", S, "--checkpoint", C, "--split", "val"], "--split"),
+    ("eval-no-data", ["eval", "--checkpoint", C], "--data"),
+    # eval: checkpoints that are not
+    ("eval-ckpt-folder", ["eval", "--data", S, "--checkpoint", f"{R}/run"], "run: is a folder"),
+    ("eval-ckpt-missing", ["eval", "--data", S, "--checkpoint", f"{R}/nope.pt"], "nope.pt: checkpoint not found"),
+    ("eval-ckpt-corrupt", ["eval", "--data", S, "--checkpoint", f"{R}/corrupt.pt"], "corrupt.pt: cannot read"),
+    ("eval-ckpt-foreign", ["eval", "--data", S, "--checkpoint", f"{R}/other.pt"], "other.pt: not a fusionloc"),
+    ("eval-ckpt-norm-list", ["eval", "--data", S, "--checkpoint", f"{R}/bad_norm.pt"],
+     "bad_norm.pt: field 'normalization'"),
+    ("eval-ckpt-bad-config", ["eval", "--data", S, "--checkpoint", f"{R}/bad_mcfg.pt"],
+     "bad_mcfg.pt: field 'model_config'"),
+    # eval: data and output
+    ("eval-data-missing", ["eval", "--data", f"{R}/nodata", "--checkpoint", C], "nodata"),
+    ("eval-out-is-file", ["eval", "--data", S, "--checkpoint", C, "--out", f"{R}/afile"], "--out"),
+    ("eval-out-under-file", ["eval", "--data", S, "--checkpoint", C, "--out", f"{R}/afile/ev"], "--out"),
+    ("eval-out-readonly-fs", ["eval", "--data", S, "--checkpoint", C, "--out", "/proc/fusionloc-ev"], "--out"),
+    ("eval-colour-size", ["eval", "--data", "{bigc}", "--checkpoint", C, "--workers", "0", "--no-progress",
+                          "--out", f"{R}/ev"], "frame-000001.color.png: colour image is 100x60"),
+    # report: metrics.json of the wrong shape
+    ("report-list", ["report", f"{R}/metrics/list", "--out", f"{R}/rep"], "metrics.json: expected an object"),
+    ("report-str-field", ["report", f"{R}/metrics/str_field", "--out", f"{R}/rep"],
+     "field 'median_translation_m' must be a number"),
+    ("report-missing-field", ["report", f"{R}/metrics/missing", "--out", f"{R}/rep"],
+     "field 'median_rotation_deg' is missing"),
+    ("report-not-json", ["report", f"{R}/metrics/notjson", "--out", f"{R}/rep"], "metrics.json: cannot read"),
+    ("report-nothing", ["report", f"{R}/nothing"], "nothing: neither a folder"),
+    # predict: sizes and inputs
+    ("predict-colour-size", ["predict", "--checkpoint", C, "--color", f"{R}/big.color.png", "--depth",
+                             f"{S}/seq-01/frame-000000.depth.png"], "big.color.png: colour image is 120x90"),
+    ("predict-depth-size", ["predict", "--checkpoint", C, "--color", f"{S}/seq-01/frame-000000.color.png",
+                            "--depth", f"{R}/big.depth.png"], "big.depth.png: depth is 120x90"),
+    ("predict-no-colour", ["predict", "--checkpoint", C, "--depth", f"{S}/seq-01/frame-000000.depth.png"],
+     "needs --color"),
+    ("predict-ckpt-folder", ["predict", "--checkpoint", f"{R}/run", "--color", f"{R}/big.color.png"],
+     "run: is a folder"),
+    ("predict-colour-missing", ["predict", "--checkpoint", C, "--color", f"{R}/nope.png", "--depth",
+                                f"{S}/seq-01/frame-000000.depth.png"], "nope.png"),
+    # study: models, conditions and numbers before anything is degraded
+    ("study-models", ["study", "--data", f"{R}/simds", "--models", "atloc", "--depth", "ideal",
+                      "--out", f"{R}/st", *TINY], "--models: unknown model 'atloc'"),
+    ("study-models-empty", ["study", "--data", f"{R}/simds", "--models", ",", "--depth", "ideal",
+                            "--out", f"{R}/st", *TINY], "--models"),
+    ("study-depth", ["study", "--data", f"{R}/simds", "--models", "posenet", "--depth", "sonar",
+                     "--out", f"{R}/st", *TINY], "unknown sensor 'sonar'"),
+    ("study-seeds-0", ["study", "--data", f"{R}/simds", "--seeds", "0", "--out", f"{R}/st", *TINY], "--seeds"),
+    ("study-degrade-workers", ["study", "--data", f"{R}/simds", "--degrade-workers", "-2", "--out",
+                               f"{R}/st", *TINY], "--degrade-workers"),
+    ("study-not-simloc", ["study", "--data", S, "--depth", "ideal", "--out", f"{R}/st", *TINY],
+     "not a simloc dataset"),
+    ("study-out-file", ["study", "--data", f"{R}/simds", "--models", "posenet", "--depth", "ideal",
+                        "--out", f"{R}/afile", *TINY], "--out"),
+    # demo: everything checked before rendering
+    ("demo-models", ["demo", "--models", "fusionloc,atloc", "--out", f"{R}/demo"], "--models: unknown model"),
+    ("demo-frames-0", ["demo", "--frames", "0", "--out", f"{R}/demo"], "--frames"),
+    ("demo-frames-few", ["demo", "--frames", "3", "--sequences", "4", "--out", f"{R}/demo"], "--frames 3"),
+    ("demo-sequences-1", ["demo", "--sequences", "1", "--out", f"{R}/demo"], "--sequences"),
+    ("demo-width-0", ["demo", "--width", "0", "--out", f"{R}/demo"], "--width"),
+    ("demo-epochs-neg", ["demo", "--epochs", "-3", "--out", f"{R}/demo"], "--epochs"),
+    ("demo-seed-neg", ["demo", "--seed", "-1", "--out", f"{R}/demo"], "--seed"),
+    ("demo-points-nan", ["demo", "--points", "nan", "--out", f"{R}/demo"], "--points"),
+    ("demo-out-file", ["demo", "--out", f"{R}/afile"], "--out"),
+    # protocol and train: names checked before training (handled before issue 12)
+    ("protocol-models", ["protocol", "--root", S, "--models", "atloc", "--out", f"{R}/pr", *TINY],
+     "--models: unknown model 'atloc'"),
+    ("train-model", ["train", "--data", S, "--model", "atloc", "--out", f"{R}/tr", *TINY], "unknown model 'atloc'"),
+    ("train-init-other-model", ["train", "--data", S, "--model", "pointnet_pose", "--init", C,
+                                "--out", f"{R}/tr", *TINY], "best.pt: checkpoint is of model 'fusionloc'"),
+    ("no-command", [], "COMMAND"),
+    ("unknown-command", ["fly"], "fly"),
+]
+
+
+def _fill(argv: list[str], base: dict) -> list[str]:
+    return [a.format(**{k: str(v) for k, v in base.items()}) for a in argv]
+
+
+@pytest.mark.parametrize("argv,expect", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_is_one_clear_line(base, argv, expect, capsys):
+    before = _snapshot(base["root"])
+    capsys.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            rc = main(_fill(argv, base))
+        except SystemExit as e:  # argparse
+            rc = e.code
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert "Traceback" not in err, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert _fill([expect], base)[0] in lines[0], err
+    assert _snapshot(base["root"]) == before, "the working folder changed"
+
+
+def test_a_full_disk_names_the_checkpoint(base, tmp_path, monkeypatch):
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr("fusionloc.models.checkpoint.atomic_write_bytes", full)
+    with pytest.raises(OSError, match=r"No space left on device.*: '.*last\.pt'"):
+        tiny_checkpoint(tmp_path / "last.pt", base["scene"])
