@@ -16,7 +16,6 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.pointcloud import (
     FewPointsError,
     SamplingConfig,
@@ -25,6 +24,7 @@ from fusionloc.data.pointcloud import (
     sample_points,
 )
 from fusionloc.data.poses import PoseNormalization, pose_to_tq, qlog
+from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.transforms import (
     ImageConfig,
     crop_offsets,

@@ -15,9 +15,8 @@ import numpy as np
 import torch
 from kornia.geometry.depth import depth_to_3d_v2
 
+from fusionloc.errors import ConfigError, FusionlocError
 from simloc.format import CameraRig, PinholeIntrinsics
-from fusionloc.errors import ConfigError
-from fusionloc.errors import FusionlocError
 
 log = logging.getLogger("fusionloc.data.pointcloud")
 

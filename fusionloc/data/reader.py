@@ -12,12 +12,12 @@ logged warning instead.
 from __future__ import annotations
 
 import logging
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from fusionloc.errors import ConfigError
 from simloc.format import (
     DatasetFormatError,
     FrameRef,
@@ -29,7 +29,6 @@ from simloc.format import (
     sequence_dir_name,
     split_sequences,
 )
-from fusionloc.errors import ConfigError
 
 log = logging.getLogger("fusionloc.data.reader")
 

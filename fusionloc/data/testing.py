@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from simloc.geometry import look_at
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
@@ -27,6 +26,7 @@ from simloc.format import (
     write_pose,
     write_split,
 )
+from simloc.geometry import look_at
 
 ROOM = (4.0, 3.0, 2.5)  # x, y, z extent in metres, z up, origin at a floor corner
 _TINTS = np.array([[230, 80, 80], [80, 200, 80], [80, 80, 230],
