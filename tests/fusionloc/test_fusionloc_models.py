@@ -116,6 +116,13 @@ def test_loss_falls_on_one_batch(name):
     opt = torch.optim.Adam(list(m.parameters()) + list(crit.parameters()), lr=1e-3)
     b = batch(4, 64)
     target = torch.randn(4, 6) * 0.5
+
+    def errors():  # L1 errors of the translation and the rotation (log q) outputs
+        with torch.no_grad():
+            d = (m(b) - target).abs()
+        return d[:, :3].sum(1).mean().item(), d[:, 3:].sum(1).mean().item()
+
+    t0, r0 = errors()
     losses = []
     for _ in range(25):
         opt.zero_grad()
@@ -124,6 +131,8 @@ def test_loss_falls_on_one_batch(name):
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.5 * losses[0], losses
+    t1, r1 = errors()  # both terms are fitted, not just the one the loss weighs most
+    assert t1 < 0.75 * t0 and r1 < 0.5 * r0, (t0, t1, r0, r1)
 
 
 def test_pretrained_from_state_dict_file(tmp_path):

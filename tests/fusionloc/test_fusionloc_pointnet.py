@@ -95,25 +95,62 @@ def test_set_abstraction_equals_grouping_first():
     torch.testing.assert_close(out, ref, atol=1e-5, rtol=1e-5)
 
 
+def _shuffled_keep_first(pts: torch.Tensor, seed: int) -> torch.Tensor:
+    """The same clouds with points 1..N-1 in another order (point 0, where FPS starts, stays)."""
+    g = torch.Generator().manual_seed(seed)
+    perm = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(pts.shape[1] - 1, generator=g)])
+    return pts[:, perm]
+
+
+def _max_ball_count(xyz: torch.Tensor, radius: float) -> int:
+    return int(((torch.cdist(xyz, xyz) <= radius).sum(-1)).max())
+
+
 @pytest.mark.parametrize("B", [1, 4])
-def test_point_encoder_shapes_and_gradient(B):
+def test_point_encoder_is_a_set_function_and_every_weight_learns(B):
+    """A point cloud is a set: the features do not depend on the order of its points, nor on
+    the other clouds of the batch; every weight gets a gradient; the cloud's position matters."""
+    torch.manual_seed(0)
     cfg = PointNetConfig.small()
     enc = PointEncoder(cfg)
-    pts = torch.rand(B, 256, 3) * 3
+    pts = torch.rand(B, 256, 3, dtype=torch.float64) * 4  # 4 m: several points per ball
+    enc = enc.double()
+    # no ball overflows nsample, so the grouping keeps the same points in any order
+    assert _max_ball_count(pts / cfg.point_scale, cfg.sa[0][1]) <= cfg.sa[0][2]
     enc.train(B > 1)
     y = enc(pts)
     assert y.shape == (B, 512)
     if B > 1:
         y.sum().backward()
         assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+    enc.eval()
+    with torch.no_grad():
+        y = enc(pts)
+        torch.testing.assert_close(enc(_shuffled_keep_first(pts, 1)), y, rtol=1e-9, atol=1e-9)
+        for b in range(B):  # each cloud's features are its own, whatever else is in the batch
+            torch.testing.assert_close(enc(pts[b : b + 1]), y[b : b + 1], rtol=1e-9, atol=1e-9)
+        # but not a function of the shape alone: the cloud 1 m further away (the camera
+        # 1 m back) gives other features, which is what a pose regressor needs
+        shifted = enc(pts + torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64))
+        assert ((shifted - y).abs().amax(dim=1) > 1e-4).all()
     with pytest.raises(ValueError, match=r"expected points of shape \(B, N, 3\)"):
         enc(torch.rand(B, 256, 4))
 
 
-def test_paper_config_shapes():
-    enc = PointEncoder(PointNetConfig()).eval()
+def test_paper_config_is_order_invariant_with_1024_global_features():
+    torch.manual_seed(1)
+    cfg = PointNetConfig()
+    enc = PointEncoder(cfg).double().eval()
+    pts = torch.rand(2, 1024, 3, dtype=torch.float64) * 4
     with torch.no_grad():
-        assert enc(torch.rand(1, 1024, 3) * 3).shape == (1, 1024)
+        y = enc(pts)
+        assert y.shape == (2, 1024)
+        # order invariance, where no ball of either SA layer holds more than its nsample
+        assert _max_ball_count(pts / cfg.point_scale, cfg.sa[0][1]) <= cfg.sa[0][2]
+        torch.testing.assert_close(enc(_shuffled_keep_first(pts, 2)), y, rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(enc(pts[1:]), y[1:], rtol=1e-9, atol=1e-9)
+        # the global features are a max over the centres: ReLU outputs, never all zero
+        assert (y >= 0).all() and (y > 0).any(dim=1).all()
 
 
 @pytest.mark.parametrize("training", [True, False])

@@ -49,16 +49,39 @@ def run(scene, tmp_path_factory):
 def test_train_outputs(run, scene):
     for f in ("config.json", "metrics.csv", "last.pt", "best.pt", "best.json"):
         assert (run / f).is_file(), f
+    # config.json: the options as given, the frames used and the fitted normalisation
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"] == "fusionloc" and cfg["model_config"]["backbone"] == "resnet18"
+    assert (cfg["epochs"], cfg["batch_size"], cfg["lr"], cfg["seed"]) == (2, 8, 1e-3, 0)
+    assert cfg["data"] == str(scene) and (cfg["train_frames"], cfg["val_frames"]) == (24, 12)
+    assert cfg["data_config"]["sampling"]["num_points"] == 128
+    assert cfg["data_config"]["image"]["crop"] == 32 and cfg["model_config"]["point"]["sa"][0][0] == 128
+    train_t = SevenScenesReader(scene, "train").poses[:, :3, 3]
+    np.testing.assert_allclose(cfg["normalization"]["mean"], train_t.mean(0), atol=1e-9)
+    # metrics.csv: one row per epoch, finite losses, the asked learning rate, validation errors
     rows = list(csv.DictReader(open(run / "metrics.csv")))
     assert [int(r["epoch"]) for r in rows] == [1, 2]
-    assert all(float(r["val_median_translation_m"]) > 0 for r in rows)
+    assert all(0 < float(r["train_loss"]) < 1e4 and float(r["lr"]) == 1e-3 for r in rows)
+    assert all(0 < float(r["val_median_translation_m"]) < 10 for r in rows)
+    assert all(0 <= float(r["val_within_25cm_25deg"]) <= 1 for r in rows)
+    # best.json: the validation metrics of one of these epochs
+    best = json.loads((run / "best.json").read_text())
+    row = rows[best["epoch"] - 1]
+    assert best["median_translation_m"] == pytest.approx(float(row["val_median_translation_m"]))
+    assert best["frames"] == 12
+    # last.pt: the last epoch, the configuration above, the same normalisation, loadable weights
     ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
     assert ck["epoch"] == 1 and ck["model_config"]["feat_dim"] == 32
+    as_json = lambda d: json.loads(json.dumps(d))  # noqa: E731 (tuples in the checkpoint, lists in JSON)
+    assert as_json(ck["model_config"]) == cfg["model_config"]
+    assert as_json(ck["data_config"]) == cfg["data_config"]
     norm = PoseNormalization.from_dict(ck["normalization"])
-    train_t = SevenScenesReader(scene, "train").poses[:, :3, 3]
     np.testing.assert_allclose(norm.mean, train_t.mean(0), atol=1e-9)
+    assert norm.scale == pytest.approx(np.sqrt(((train_t - train_t.mean(0)) ** 2).sum(1).mean()))
+    from fusionloc.models.checkpoint import model_from_checkpoint
+
+    assert all(torch.isfinite(v).all() for v in model_from_checkpoint(ck).state_dict().values()
+               if v.is_floating_point())
 
 
 def test_resume_continues_with_optimiser_state(run, scene, tmp_path):
