@@ -82,6 +82,10 @@ def parse_condition(text: str) -> DepthCondition:
         raise StudyError(f"depth condition {text!r}: noise scale must be >= 0")
     if name == "stereo" and (cond.noise_scale is not None or cond.off or cond.near_mode):
         raise StudyError(f"depth condition {text!r}: stereo takes no noise scale or effect switches")
+    if name == "external":  # its dir=/fn= source cannot be given in a condition: fail before degrading
+        raise StudyError(f"depth condition {text!r}: the external sensor needs --sensor-param dir=... or "
+                         "fn=..., which a study condition cannot pass; make that dataset with `simloc degrade "
+                         "--sensor external --sensor-param dir=PRED` and train on it")
     return cond
 
 

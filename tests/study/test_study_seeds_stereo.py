@@ -1,0 +1,46 @@
+"""A small study end to end with `--seeds 2` and the `stereo` condition (a second camera is
+rendered by simloc in a child process): every (model, condition, seed) cell is trained and
+evaluated, seeds differ, the stereo dataset has the source's poses, and `external`, whose
+depth source a condition cannot carry, is refused before anything is made."""
+
+import csv
+import warnings
+
+import numpy as np
+
+from fusionloc.commands.cli import main
+from tests.study.test_study import TINY
+
+
+def test_two_seeds_and_stereo_end_to_end(small_dataset, tmp_path):
+    out = tmp_path / "study"
+    args = ["study", "--data", str(small_dataset), "--models", "pointnet_pose", "--depth", "ideal,stereo",
+            "--seeds", "2", "--out", str(out), *TINY]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args) == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert sorted((r["depth"], r["seed"]) for r in rows) == [("ideal", "0"), ("ideal", "1"),
+                                                              ("stereo", "0"), ("stereo", "1")]
+    for d in ("ideal", "stereo"):
+        a, b = (float(r["median_translation_m"]) for r in rows if r["depth"] == d)
+        assert a != b  # the two seeds are two trainings
+    valid = {r["depth"]: float(r["valid_depth"]) for r in rows}
+    assert 0 < valid["stereo"] < valid["ideal"]  # stereo loses texture-less and occluded pixels
+    md = (out / "results.md").read_text()
+    assert md.count("(n=2)") == 2 and "±" in md
+    # the stereo dataset was rendered with the source's poses
+    src = sorted((small_dataset / "seq-01").glob("*.pose.txt"))
+    st = sorted((out / "datasets" / "stereo" / "seq-01").glob("*.pose.txt"))
+    assert len(src) == len(st) > 0
+    for a, b in zip(src[::10], st[::10]):
+        np.testing.assert_allclose(np.loadtxt(b), np.loadtxt(a), atol=1e-6)
+
+
+def test_external_condition_is_refused_before_anything_is_made(small_dataset, tmp_path, capsys):
+    out = tmp_path / "ext"
+    assert main(["study", "--data", str(small_dataset), "--depth", "ideal,external", "--out", str(out),
+                 *TINY]) == 2
+    err = capsys.readouterr().err
+    assert "depth condition 'external'" in err and "--sensor-param dir=" in err
+    assert not out.exists()
