@@ -1,5 +1,5 @@
 """Checks made at fusionloc's boundary before any expensive step: the records it reads
-(metrics.json, config.json, checkpoint dicts) against their expected shape, and output
+(metrics.json, checkpoint dicts) against their expected shape, and output
 folders that must be writable. Each failure is one `FusionlocError` naming the file and the
 field (or the flag and the folder) and what was expected.
 """
@@ -37,7 +37,6 @@ CHECKPOINT_FIELDS = {"model": str, "model_config": dict, "data_config": dict,
 CHECKPOINT_OPTIONAL = {"rig": dict, "epoch": int, "seed": int, "metrics": dict,
                        "best": (dict, type(None)), "train_config": dict}
 NORMALIZATION_FIELDS = {"mean": (list, tuple), "scale": NUMBER}
-CONFIG_FIELDS = {"model": str, "model_config": dict, "data_config": dict, "epochs": int}
 
 
 def _type_name(t) -> str:
@@ -89,11 +88,6 @@ def check_checkpoint_dict(obj, source: str) -> dict:
     if len(mean) != 3 or not all(isinstance(v, NUMBER) and not isinstance(v, bool) for v in mean):
         raise RecordShapeError(f"{source}: field 'normalization.mean' must be 3 numbers, got {mean!r:.60}")
     return obj
-
-
-def check_config(obj, source: str) -> dict:
-    """A run's config.json as `fusionloc train` writes it."""
-    return check_record(obj, source, CONFIG_FIELDS, what="a training configuration object")
 
 
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
