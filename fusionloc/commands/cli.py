@@ -207,6 +207,9 @@ def cmd_protocol(a) -> int:
     from fusionloc.experiments.runs import check_models
 
     check_models(models)  # unknown names fail before any training
+    from fusionloc.data.checks import check_output_dir
+
+    check_output_dir(a.out)
     path = run_protocol(a.root, models, cfg, a.out)
     print(path.read_text(), end="")
     return 0

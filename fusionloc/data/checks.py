@@ -9,6 +9,8 @@ from __future__ import annotations
 import errno
 import os
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from fusionloc.errors import FusionlocError
@@ -109,3 +111,15 @@ def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
         why = "read-only file system" if e.errno == errno.EROFS else (e.strerror or type(e).__name__)
         raise FusionlocError(f"{flag} {path}: cannot write in {probe} ({why})") from None
     return path
+
+
+@contextmanager
+def naming_path(path: str | os.PathLike, what: str = "write") -> Iterator[None]:
+    """Re-raise an OSError that names no file (a full disk: `[Errno 28] No space left on
+    device`) as the same error naming `path`, so the user knows where it happened."""
+    try:
+        yield
+    except OSError as e:
+        if e.filename is not None or e.errno is None:
+            raise
+        raise OSError(e.errno, f"cannot {what} ({e.strerror or e})", str(path)) from None

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusionloc.data.checks import check_output_dir
+from fusionloc.data.checks import check_output_dir, naming_path
 from fusionloc.data.dataset import PoseDataset
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.evaluation.inference import predict_dataset, resolve_device
@@ -87,7 +87,8 @@ def evaluate(cfg: EvalConfig) -> dict:
                     *(f"{v:.6f}" for v in res["t_pred"][k]), *(f"{v:.6f}" for v in res["q_pred"][k]),
                     *(f"{v:.6f}" for v in res["t_true"][k]), *(f"{v:.6f}" for v in res["q_true"][k]),
                     f"{res['t_err_m'][k]:.6f}", f"{res['r_err_deg'][k]:.4f}"])
-    atomic_write_text(out / "predictions.csv", buf.getvalue())
+    with naming_path(out / "predictions.csv"):
+        atomic_write_text(out / "predictions.csv", buf.getvalue())
 
     metrics = summarize_errors(res["t_err_m"], res["r_err_deg"])
     baseline = translation_error(res["t_true"], np.tile(np.asarray(norm.mean), (len(refs), 1)))
@@ -100,9 +101,11 @@ def evaluate(cfg: EvalConfig) -> dict:
         "dataset": dataset_info(root),
         "model_config": ckpt["model_config"],
     })
-    atomic_write_json(out / "metrics.json", metrics)
+    with naming_path(out / "metrics.json"):
+        atomic_write_json(out / "metrics.json", metrics)
     title = f"{ckpt['model']} on {metrics['dataset']['scene']} ({cfg.split})"
-    plot_error_cdf(res["t_err_m"], res["r_err_deg"], out / "error_cdf.png", title)
-    plot_trajectories(res["t_true"], res["t_pred"], seqs, out / "trajectory_top.png", title)
-    plot_errors_along(res["t_err_m"], res["r_err_deg"], seqs, fidx, out / "errors_along.png", title)
+    with naming_path(out, "write the figures into"):
+        plot_error_cdf(res["t_err_m"], res["r_err_deg"], out / "error_cdf.png", title)
+        plot_trajectories(res["t_true"], res["t_pred"], seqs, out / "trajectory_top.png", title)
+        plot_errors_along(res["t_err_m"], res["r_err_deg"], seqs, fidx, out / "errors_along.png", title)
     return metrics

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusionloc.data.checks import check_metrics
+from fusionloc.data.checks import check_metrics, naming_path
 from fusionloc.errors import FusionlocError
 from simloc.format import atomic_write_json, atomic_write_text
 
@@ -132,11 +132,12 @@ def write_report(paths: list[str | Path], out: str | Path) -> Path:
     md = ("# Median pose errors (translation m, rotation deg) on the test splits\n\n"
           + make_table(rows)
           + "\nThe mean-position baseline always predicts the mean training position.\n")
-    atomic_write_text(out / "report.md", md)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
-    atomic_write_text(out / "report.csv", buf.getvalue())
-    atomic_write_json(out / "report.json", rows)
+    with naming_path(out, "write the report into"):  # e.g. disk full
+        atomic_write_text(out / "report.md", md)
+        atomic_write_text(out / "report.csv", buf.getvalue())
+        atomic_write_json(out / "report.json", rows)
     return out / "report.md"

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from fusionloc.data.checks import RecordShapeError, check_checkpoint_dict
+from fusionloc.data.checks import RecordShapeError, check_checkpoint_dict, naming_path
 from fusionloc.data.dataset import DataConfig
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.errors import FusionlocError
@@ -30,12 +30,8 @@ def save_checkpoint(path: str | os.PathLike, ckpt: dict) -> None:
     the complete new one."""
     buf = io.BytesIO()
     torch.save({"format": FORMAT, **ckpt}, buf)
-    try:
+    with naming_path(path, "write checkpoint"):  # e.g. disk full: say which file
         atomic_write_bytes(path, buf.getvalue())
-    except OSError as e:  # e.g. disk full: say which file could not be written
-        if e.filename is None:
-            raise OSError(e.errno, f"cannot write checkpoint ({e.strerror or e})", str(path)) from None
-        raise
 
 
 def load_checkpoint(path: str | os.PathLike, expect_model: str | None = None) -> dict:

@@ -158,6 +158,7 @@ CASES = [
     # protocol and train: names checked before training (handled before issue 12)
     ("protocol-models", ["protocol", "--root", S, "--models", "atloc", "--out", f"{R}/pr", *TINY],
      "--models: unknown model 'atloc'"),
+    ("protocol-out-file", ["protocol", "--root", S, "--models", "posenet", "--out", f"{R}/afile", *TINY], "--out"),
     ("train-model", ["train", "--data", S, "--model", "atloc", "--out", f"{R}/tr", *TINY], "unknown model 'atloc'"),
     ("train-init-other-model", ["train", "--data", S, "--model", "pointnet_pose", "--init", C,
                                 "--out", f"{R}/tr", *TINY], "best.pt: checkpoint is of model 'fusionloc'"),
@@ -189,10 +190,31 @@ def test_bad_input_is_one_clear_line(base, argv, expect, capsys):
     assert _snapshot(base["root"]) == before, "the working folder changed"
 
 
-def test_a_full_disk_names_the_checkpoint(base, tmp_path, monkeypatch):
-    def full(path, data):
-        raise OSError(errno.ENOSPC, "No space left on device")
+def _full(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")  # as a write() on a full disk: no file named
 
-    monkeypatch.setattr("fusionloc.models.checkpoint.atomic_write_bytes", full)
+
+def test_a_full_disk_names_the_checkpoint(base, tmp_path, monkeypatch):
+    monkeypatch.setattr("fusionloc.models.checkpoint.atomic_write_bytes", _full)
     with pytest.raises(OSError, match=r"No space left on device.*: '.*last\.pt'"):
         tiny_checkpoint(tmp_path / "last.pt", base["scene"])
+
+
+@pytest.mark.parametrize("command,where", [("eval", "predictions.csv'"), ("report", "rep'")])
+def test_a_full_disk_names_the_file_in_one_line(base, tmp_path, monkeypatch, capsys, command, where):
+    ev = tmp_path / "ev"
+    if command == "report":  # a real metrics.json to report on
+        assert main(["eval", "--data", str(base["scene"]), "--checkpoint", str(base["ck"]), "--out", str(ev),
+                     "--workers", "0", "--no-progress"]) == 0
+        monkeypatch.setattr("fusionloc.evaluation.report.atomic_write_text", _full)
+        argv = ["report", str(ev), "--out", str(tmp_path / "rep")]
+    else:
+        monkeypatch.setattr("fusionloc.evaluation.evaluate.atomic_write_text", _full)
+        argv = ["eval", "--data", str(base["scene"]), "--checkpoint", str(base["ck"]), "--out", str(ev),
+                "--workers", "0", "--no-progress"]
+    capsys.readouterr()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0] and where in lines[0], lines
