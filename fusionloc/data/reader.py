@@ -108,13 +108,12 @@ class SevenScenesReader:
         """Decode frame i. Raises DatasetFormatError naming a missing/corrupt file."""
         ref = self.frames[i]
         size = (self.rig.height, self.rig.width)
-        camera = (self.root / "camera.json" if (self.root / "camera.json").is_file()
-                  else "the 7-Scenes default, no camera.json")
         color = read_color(ref.color_path) if self.load_color else None
         if color is not None and color.shape[:2] != size:
             raise DatasetFormatError(
                 f"{ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]}, camera says "
-                f"{self.rig.width}x{self.rig.height} ({camera}); colour and depth must be of that size"
+                f"{self.rig.width}x{self.rig.height} ({self._camera_source()}); colour and depth must "
+                "be of that size"
             )
         depth = None
         if self.load_depth:
@@ -122,9 +121,14 @@ class SevenScenesReader:
             if depth.shape != size:
                 raise DatasetFormatError(
                     f"{ref.depth_path}: depth is {depth.shape[1]}x{depth.shape[0]}, camera says "
-                    f"{self.rig.width}x{self.rig.height} ({camera})"
+                    f"{self.rig.width}x{self.rig.height} ({self._camera_source()})"
                 )
         return Frame(ref, color, depth, self.poses[i])
+
+    def _camera_source(self) -> str:
+        """Where the image size the frames must have comes from, for messages."""
+        path = self.root / "camera.json"
+        return str(path) if path.is_file() else "the 7-Scenes default, no camera.json"
 
     def read_or_neighbour(self, i: int) -> Frame:
         """`read(i)`, or with skip_bad the next frame that decodes (logged warning)."""
