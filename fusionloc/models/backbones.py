@@ -1,9 +1,11 @@
 """Image backbones looked up by name (ResNet18/34/50 from torchvision), with their
 classifier removed, and the loading of pretrained weights.
 
-Weights: 'imagenet' uses torchvision's weights API when the file is cached or can be
-downloaded; a PATH loads a torchvision ResNet state dict saved with `torch.save`; 'none'
-initialises randomly (with a warning, since the paper fine-tunes ImageNet weights).
+Weights: 'auto' (the default) takes ImageNet weights when the file is cached or can be
+downloaded, and otherwise initialises randomly with a loud warning; 'imagenet' uses
+torchvision's weights API and fails clearly without the file; a PATH loads a torchvision
+ResNet state dict saved with `torch.save`; 'none' initialises randomly (with a warning, since
+the paper fine-tunes ImageNet weights). `ResNetTrunk.weights` says which was used.
 """
 
 from __future__ import annotations
@@ -45,21 +47,37 @@ def _resnet50():
     return torchvision.models.resnet50(weights=None), torchvision.models.ResNet50_Weights.IMAGENET1K_V2
 
 
+# Weight files that could not be had in this process: 'auto' tries each download once.
+_UNAVAILABLE: dict[str, str] = {}
+
+
+def cached_weights_path(weights) -> Path:
+    """Where torchvision keeps the file of `weights` (under $TORCH_HOME/hub/checkpoints)."""
+    return Path(torch.hub.get_dir()) / "checkpoints" / Path(weights.url).name
+
+
 def _imagenet_state_dict(weights) -> dict:
     filename = Path(weights.url).name
-    cached = Path(torch.hub.get_dir()) / "checkpoints" / filename
+    cached = cached_weights_path(weights)
     if cached.is_file():
-        return torch.load(cached, map_location="cpu", weights_only=True)
+        try:
+            return torch.load(cached, map_location="cpu", weights_only=True)
+        except Exception as e:
+            raise PretrainedWeightsError(
+                f"{cached}: cannot load cached ImageNet weights ({type(e).__name__}: {e}); "
+                "delete the file to download it again") from None
+    if filename in _UNAVAILABLE:
+        raise PretrainedWeightsError(_UNAVAILABLE[filename])
     old = socket.getdefaulttimeout()
     socket.setdefaulttimeout(15)
     try:
         return weights.get_state_dict(progress=False)
     except Exception as e:  # network errors come in many types
-        raise PretrainedWeightsError(
+        _UNAVAILABLE[filename] = (
             f"ImageNet weights {filename} are not cached at {cached} and cannot be downloaded "
             f"({type(e).__name__}: {e}). Put the file there, pass --pretrained PATH to a "
-            "torchvision ResNet state dict, or --pretrained none to start from random weights."
-        ) from None
+            "torchvision ResNet state dict, or --pretrained none to start from random weights.")
+        raise PretrainedWeightsError(_UNAVAILABLE[filename]) from None
     finally:
         socket.setdefaulttimeout(old)
 
@@ -87,10 +105,19 @@ class ResNetTrunk(nn.Module):
     def __init__(self, name: str = "resnet34", pretrained: str = "none"):
         super().__init__()
         net, weights = BACKBONES.get(name)()
+        self.weights = "random"
         if pretrained == "imagenet":
-            sd = _imagenet_state_dict(weights)
+            sd, self.weights = _imagenet_state_dict(weights), "imagenet"
+        elif pretrained == "auto":
+            try:
+                sd, self.weights = _imagenet_state_dict(weights), "imagenet"
+            except PretrainedWeightsError as e:
+                sd = None
+                msg = (f"{name}: NO IMAGENET WEIGHTS, training from RANDOM INITIALISATION "
+                       f"(--pretrained auto): {e}")
+                warnings.warn(msg, stacklevel=2)
         elif pretrained == "none-quiet":  # weights come from a checkpoint right after
-            sd = None
+            sd, self.weights = None, "checkpoint"
         elif pretrained in ("none", "", None):
             sd = None
             warnings.warn(
@@ -98,7 +125,7 @@ class ResNetTrunk(nn.Module):
                 "ImageNet weights", stacklevel=2,
             )
         else:
-            sd = load_state_dict_file(pretrained)
+            sd, self.weights = load_state_dict_file(pretrained), f"file {pretrained}"
         if sd is not None:
             sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
             missing, unexpected = net.load_state_dict(sd, strict=False)

@@ -28,15 +28,19 @@ MODELS: Registry = Registry("model")
 @dataclass
 class ModelConfig:
     """Network options; the defaults are the paper's (ResNet34, FC-1024, attention,
-    PointNet++ SSG + PointNet 1024). `pretrained`: 'imagenet', 'none' or a PATH."""
+    PointNet++ SSG + PointNet 1024 with theta). `pretrained`: 'auto' (ImageNet weights when
+    cached or downloadable, else random initialisation with a warning), 'imagenet' (fail
+    without them), 'none' or a PATH. theta_dim: width of the point stream's theta MLP after
+    its max pool (0: none; configs saved before theta existed read as 0)."""
 
     backbone: str = "resnet34"
-    pretrained: str = "imagenet"
+    pretrained: str = "auto"
     feat_dim: int = 1024
     attention: bool = True
     dropout: float = 0.5
     fusion_dim: int = 1024
     point: PointNetConfig = field(default_factory=PointNetConfig)
+    theta_dim: int = 1024
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -45,6 +49,7 @@ class ModelConfig:
     def from_dict(cls, d: dict) -> ModelConfig:
         d = dict(d)
         point = PointNetConfig(**d.pop("point", {}))
+        d.setdefault("theta_dim", 0)  # written before the theta MLP existed
         known = set(cls.__dataclass_fields__)
         unknown = set(d) - known
         if unknown:
@@ -96,14 +101,14 @@ class PoseModel(nn.Module):
 @MODELS.register("fusionloc")
 class FusionLoc(PoseModel):
     """RGB stream (ResNet -> FC-1024 -> attention) beside the point stream (PointNet++ SA ->
-    PointNet), concatenated, FC(fusion_dim) + ReLU, pose head."""
+    PointNet with theta), concatenated, FC(fusion_dim) + ReLU, pose head."""
 
     inputs = ("image", "points")
 
     def __init__(self, cfg: ModelConfig):
         super().__init__(cfg)
         self.rgb = ImageStream(cfg, attention=cfg.attention)
-        self.pts = PointEncoder(cfg.point)
+        self.pts = PointEncoder(cfg.point, cfg.theta_dim)
         self.fuse = nn.Linear(self.rgb.out_dim + self.pts.out_dim, cfg.fusion_dim)
         self.head = PoseHead(cfg.fusion_dim, cfg.dropout)
 
@@ -115,13 +120,13 @@ class FusionLoc(PoseModel):
 
 @MODELS.register("pointnet_pose")
 class PointNetPose(PoseModel):
-    """Point stream alone (PointNet++ SA -> PointNet) + FC pose head."""
+    """Point stream alone (PointNet++ SA -> PointNet with theta) + FC pose head."""
 
     inputs = ("points",)
 
     def __init__(self, cfg: ModelConfig):
         super().__init__(cfg)
-        self.pts = PointEncoder(cfg.point)
+        self.pts = PointEncoder(cfg.point, cfg.theta_dim)
         self.head = PoseHead(self.pts.out_dim, cfg.dropout)
 
     def forward(self, batch: dict) -> torch.Tensor:
@@ -179,6 +184,13 @@ class RGBDPoseNet(PoseModel):
         self.check_batch(batch)
         f = torch.cat([self.rgb(batch["image"]), self.depth(batch["depth_image"])], dim=1)
         return self.head(torch.relu(self.fuse(f)))
+
+
+def weights_used(model: nn.Module) -> str:
+    """How the model's image backbones were initialised: 'imagenet', 'random', 'file PATH',
+    'checkpoint' (joined with '+' when they differ), or 'n/a' without an image backbone."""
+    kinds = sorted({m.weights for m in model.modules() if isinstance(m, ResNetTrunk)})
+    return "+".join(kinds) if kinds else "n/a"
 
 
 def build_model(name: str, cfg: ModelConfig | None = None) -> PoseModel:

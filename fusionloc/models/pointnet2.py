@@ -2,6 +2,11 @@
 sampling, ball query, grouping, shared MLP and max pooling; then the simplified PointNet of
 FusionLoc (shared MLP + global max pool, no T-Net). No compiled extension; runs on CPU and
 CUDA. Reference (loop) versions of FPS and ball query live in the tests.
+
+Under autocast the distances that choose centres and ball memberships stay in float32 (fp16's
+rounding of |a|^2 + |b|^2 - 2 a.b flips memberships near the radius). On a GPU the forward is
+free of host syncs: the data-dependent branches that save work on the CPU are replaced there
+by unconditional selects (SYNC_FREE).
 """
 
 from __future__ import annotations
@@ -16,13 +21,25 @@ from torch import nn
 # batches of large clouds) FPS falls back to recomputing distances to each new centre.
 PAIRWISE_LIMIT = 1 << 26  # 256 MB of float32
 
+# None: no host syncs on devices other than the CPU (where the checks that skip work are
+# cheap); True / False force one path everywhere (the tests compare both).
+SYNC_FREE: bool | None = None
+
+
+def _sync_free(t: torch.Tensor) -> bool:
+    return t.device.type != "cpu" if SYNC_FREE is None else bool(SYNC_FREE)
+
 
 def sq_dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """(B, S, 3), (B, N, 3) -> (B, S, N) squared distances, |a|^2 + |b|^2 - 2 a.b clamped at 0
-    (what torch.cdist computes for clouds this size, without its square root)."""
-    # a (B, S, 1) input: a full (B, S, N) one makes baddbmm several times slower on the CPU
-    aa, bb = (a * a).sum(-1, keepdim=True), (b * b).sum(-1).unsqueeze(1)
-    return torch.baddbmm(aa, a, b.transpose(1, 2), alpha=-2).add_(bb).clamp_min_(0)
+    (what torch.cdist computes for clouds this size, without its square root), in float32
+    (float64 inputs: float64) with autocast off."""
+    with torch.autocast(a.device.type, enabled=False):
+        dtype = torch.promote_types(torch.promote_types(a.dtype, b.dtype), torch.float32)
+        a, b = a.to(dtype), b.to(dtype)
+        # a (B, S, 1) input: a full (B, S, N) one makes baddbmm several times slower on the CPU
+        aa, bb = (a * a).sum(-1, keepdim=True), (b * b).sum(-1).unsqueeze(1)
+        return torch.baddbmm(aa, a, b.transpose(1, 2), alpha=-2).add_(bb).clamp_min_(0)
 
 
 def pairwise_sq_dist(xyz: torch.Tensor) -> torch.Tensor | None:
@@ -117,7 +134,8 @@ def ball_query(xyz: torch.Tensor, centers: torch.Tensor, radius: float, nsample:
     k = min(nsample, N)
     sel = key.topk(k, dim=-1, largest=False, sorted=True).values  # (B, S, k)
     first = sel[..., :1]
-    if bool((first >= N).any()):  # never after FPS, where each centre is one of the points
+    # never after FPS, where each centre is one of the points; the check is a host sync
+    if _sync_free(first) or bool((first >= N).any()):
         first = torch.where(first >= N, d2.argmin(-1, keepdim=True), first)
     sel = torch.where(sel >= N, first, sel)
     if k < nsample:
@@ -145,7 +163,8 @@ class _BatchNormReLUMax(torch.autograd.Function):
         groups = z.view(M // k, k, C)
         pooled, where = groups.max(1)
         negative = scale < 0
-        if bool(negative.any()):  # a falling affine map: its maximum sits at the minimum of z
+        # a falling affine map: its maximum sits at the minimum of z (the check: a host sync)
+        if _sync_free(z) or bool(negative.any()):
             low, at = groups.min(1)
             pooled, where = torch.where(negative, low, pooled), torch.where(negative, at, where)
         out = torch.relu(pooled * scale + shift)
@@ -286,12 +305,14 @@ class PointNetConfig:
 
 
 class PointEncoder(nn.Module):
-    """PointNet++ SA layers followed by the simplified PointNet (no T-Net).
+    """PointNet++ SA layers followed by the simplified PointNet of the paper (its III.B.2),
+    f = theta(MAX[h(x_i)]): the shared MLP h, a global max pool, then theta = FC(theta_dim) +
+    ReLU (theta_dim = 0: no theta, as checkpoints written before it had). No T-Net.
 
     forward(points (B, N, 3) metres, camera frame) -> (B, out_dim) features.
     """
 
-    def __init__(self, cfg: PointNetConfig):
+    def __init__(self, cfg: PointNetConfig, theta_dim: int = 0):
         super().__init__()
         self.cfg = cfg
         self.sa = nn.ModuleList()
@@ -300,7 +321,11 @@ class PointEncoder(nn.Module):
             self.sa.append(SetAbstraction(int(npoint), float(radius), int(nsample), c, list(mlp)))
             c = mlp[-1]
         self.global_mlp = _mlp([c + 3, *cfg.global_mlp])
-        self.out_dim = cfg.global_mlp[-1]
+        if theta_dim < 0:
+            raise ValueError(f"theta_dim must be >= 0, got {theta_dim}")
+        self.theta = (nn.Sequential(nn.Linear(cfg.global_mlp[-1], theta_dim), nn.ReLU(inplace=True))
+                      if theta_dim else nn.Identity())
+        self.out_dim = theta_dim or cfg.global_mlp[-1]
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         if points.ndim != 3 or points.shape[-1] != 3:
@@ -311,4 +336,4 @@ class PointEncoder(nn.Module):
             xyz, feats = sa(xyz, feats)
         x = xyz if feats is None else torch.cat([xyz, feats], dim=-1)
         B, S, C = x.shape
-        return mlp_max(self.global_mlp, x.reshape(B * S, C), S).reshape(B, -1)
+        return self.theta(mlp_max(self.global_mlp, x.reshape(B * S, C), S).reshape(B, -1))

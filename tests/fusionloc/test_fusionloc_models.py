@@ -75,13 +75,14 @@ def test_missing_input_is_a_clear_error():
 
 def test_paper_default_config():
     cfg = ModelConfig()
-    assert (cfg.backbone, cfg.feat_dim, cfg.pretrained) == ("resnet34", 1024, "imagenet")
+    assert (cfg.backbone, cfg.feat_dim, cfg.pretrained, cfg.theta_dim) == ("resnet34", 1024, "auto", 1024)
     assert cfg.point.sa[0] == [512, 0.2, 32, [64, 64, 128]]
     assert cfg.point.global_mlp == [256, 512, 1024]
     assert ModelConfig.from_dict(cfg.to_dict()) == cfg
     m = build_model("fusionloc", ModelConfig(pretrained="none"))
     assert type(m.rgb.trunk.net).__name__ == "ResNet" and m.rgb.trunk.out_dim == 512
     assert isinstance(m.rgb.attn, SelfAttention) and m.pts.out_dim == 1024
+    assert isinstance(m.pts.theta[0], torch.nn.Linear) and m.pts.theta[0].in_features == 1024
 
 
 def test_attention_block():

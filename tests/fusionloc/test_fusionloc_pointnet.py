@@ -227,3 +227,75 @@ def test_fused_pooling_under_autocast_keeps_float32_statistics():
     assert bn.running_mean.dtype == torch.float32
     ref = torch.relu(nn.functional.batch_norm(z.detach().bfloat16().float(), None, None, training=True))
     torch.testing.assert_close(out.detach(), ref.view(16, 4, 8).amax(1))
+
+
+def test_distances_stay_float32_under_autocast():
+    """Under autocast the squared distances (and so ball memberships and FPS) are computed
+    in float32 with autocast off; in fp16 they flip memberships near the radius."""
+    g = torch.Generator().manual_seed(0)
+    xyz = torch.rand(4, 512, 3, generator=g) * 2 - 1
+    centers = xyz[:, :128]
+    exact = pointnet2.sq_dist(centers, xyz)
+    for dtype in (torch.float16, torch.bfloat16):
+        with torch.autocast("cpu", dtype=dtype):
+            d2 = pointnet2.sq_dist(centers, xyz)
+            groups = ball_query(xyz, centers, 0.2, 32)
+        assert d2.dtype == torch.float32
+        torch.testing.assert_close(d2, exact)
+        torch.testing.assert_close(groups, ball_query(xyz, centers, 0.2, 32), rtol=0, atol=0)
+    # the fault it prevents: the same formula in fp16 flips some memberships
+    a, b = centers.half(), xyz.half()
+    aa, bb = (a * a).sum(-1, keepdim=True), (b * b).sum(-1).unsqueeze(1)
+    low = (aa - 2 * a @ b.transpose(1, 2) + bb).float().clamp_min(0)
+    flips = ((low <= 0.04) != (exact <= 0.04)).float().mean().item()
+    assert flips > 0
+
+
+def test_sync_free_path_equals_the_checked_one(monkeypatch):
+    """The GPU default (no host syncs: unconditional selects) gives the checked path's values
+    and gradients, with a negative BatchNorm scale and a centre with no neighbour."""
+    torch.manual_seed(0)
+    cfg = PointNetConfig.small()
+    enc = PointEncoder(cfg, theta_dim=16).double().train()
+    with torch.no_grad():
+        enc.sa[0].rest[1].weight[:5] *= -1  # falling affine maps in a fused BN
+    pts = torch.randn(3, 256, 3, dtype=torch.double)
+    out = {}
+    for sync_free in (False, True):
+        monkeypatch.setattr(pointnet2, "SYNC_FREE", sync_free)
+        enc.zero_grad()
+        y = enc(pts)
+        y.square().sum().backward()
+        out[sync_free] = (y.detach(), [p.grad.clone() for p in enc.parameters()])
+    torch.testing.assert_close(out[True][0], out[False][0])
+    for a, b in zip(out[True][1], out[False][1]):
+        torch.testing.assert_close(a, b)
+    xyz = torch.rand(1, 64, 3, dtype=torch.double)
+    far = torch.full((1, 2, 3), 10.0, dtype=torch.double)  # no point within the radius
+    monkeypatch.setattr(pointnet2, "SYNC_FREE", True)
+    free = ball_query(xyz, far, 0.1, 4)
+    monkeypatch.setattr(pointnet2, "SYNC_FREE", False)
+    torch.testing.assert_close(free, ball_query(xyz, far, 0.1, 4), rtol=0, atol=0)
+
+
+def test_theta_after_the_max_pool():
+    """f = theta(MAX[h(x)]): theta (FC + ReLU) maps the pooled vector to theta_dim; 0 keeps
+    the pooled vector (what configs written before theta mean)."""
+    from fusionloc.models import ModelConfig, build_model
+    from fusionloc.models.checkpoint import model_from_checkpoint
+
+    cfg = PointNetConfig.small()
+    enc = PointEncoder(cfg, theta_dim=48).eval()
+    y = enc(torch.randn(2, 128, 3))
+    assert y.shape == (2, 48) and bool((y >= 0).all()) and enc.out_dim == 48
+    assert isinstance(enc.theta[0], nn.Linear) and enc.theta[0].in_features == cfg.global_mlp[-1]
+    assert PointEncoder(cfg, theta_dim=0).out_dim == cfg.global_mlp[-1]
+    m = build_model("pointnet_pose", ModelConfig(point=cfg, theta_dim=48, pretrained="none"))
+    assert m.head.fc_t.in_features == 48 and m.pts.theta[0].out_features == 48
+    old = ModelConfig(point=cfg, theta_dim=0, pretrained="none")
+    old_model = build_model("pointnet_pose", old)
+    d = old.to_dict()
+    del d["theta_dim"]  # a checkpoint written before theta existed
+    assert ModelConfig.from_dict(d).theta_dim == 0
+    ck = {"model": "pointnet_pose", "model_config": d, "state_dict": old_model.state_dict()}
+    assert isinstance(model_from_checkpoint(ck).pts.theta, nn.Identity)
