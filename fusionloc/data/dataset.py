@@ -3,8 +3,11 @@ sampling and pose normalisation, producing the inputs a model lists in `inputs`.
 
 Randomness (crop offsets, point sampling) comes from a generator seeded by
 (seed, epoch, frame index), so a sample is the same whatever the number of DataLoader
-workers; call `set_epoch` each epoch. With `cache=True` each worker keeps the decoded,
-resized images and a subsample of each frame's valid points in memory.
+workers. The epoch travels with each index: `EpochSampler` yields (epoch, index) keys, so
+the epoch reaches DataLoader workers that keep their own copy of the dataset (persistent
+workers, as with `cache=True`), which `set_epoch` on the main process's copy cannot. With
+`cache=True` each worker keeps the decoded, resized images and a subsample of each frame's
+valid points in memory.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import Dataset, Sampler
 
 from fusionloc.data.pointcloud import (
     FewPointsError,
@@ -96,6 +99,8 @@ class PoseDataset(Dataset):
         self._cache: dict[int, dict] = {}
 
     def set_epoch(self, epoch: int) -> None:
+        """The epoch of plain integer keys (this copy of the dataset only; DataLoader workers
+        get theirs from EpochSampler's keys)."""
         self.epoch = int(epoch)
 
     def __len__(self) -> int:
@@ -116,18 +121,22 @@ class PoseDataset(Dataset):
             self._cache[i] = out
         return out
 
-    def __getitem__(self, i: int) -> dict:
-        i = int(i)
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+        """key: a frame index, or (epoch, frame index) as EpochSampler yields them."""
+        if isinstance(key, tuple):
+            epoch, i = int(key[0]), int(key[1])
+        else:
+            epoch, i = self.epoch, int(key)
         # training: fresh crops and points every epoch; testing: the same draw for every
         # frame and epoch (as `fusionloc predict` makes it)
-        rng = np.random.default_rng([self.seed, self.epoch, i] if self.train else [self.seed])
+        rng = np.random.default_rng([self.seed, epoch, i] if self.train else [self.seed])
         try:
             sample = make_sample(self._decoded(i), self.cfg, rng, self.train)
         except FewPointsError as e:
             name = self.reader.frames[i].name
             if self.cfg.sampling.policy == "skip":
                 log.warning("frame %s skipped: %s", name, e)
-                return self[(i + 1) % len(self)]
+                return self[(epoch, (i + 1) % len(self))]
             log.warning("frame %s: %s; using zero points", name, e)
             dec = dict(self._decoded(i))
             dec["points"] = np.zeros((self.cfg.sampling.num_points, 3), np.float32)
@@ -140,6 +149,27 @@ class PoseDataset(Dataset):
         sample["q"] = torch.from_numpy(self.q_world[i].astype(np.float32))
         sample["index"] = i
         return sample
+
+
+class EpochSampler(Sampler):
+    """Wraps a sampler of frame indices (e.g. RandomSampler, DistributedSampler) to yield
+    (epoch, index) keys; `set_epoch` sets both this epoch and the wrapped sampler's."""
+
+    def __init__(self, base: Sampler):
+        self.base = base
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        if hasattr(self.base, "set_epoch"):
+            self.base.set_epoch(epoch)
+
+    def __iter__(self):
+        epoch = self.epoch
+        return ((epoch, int(i)) for i in self.base)
+
+    def __len__(self) -> int:
+        return len(self.base)
 
 
 def decode_frame(color: np.ndarray | None, depth: np.ndarray | None, rig, inputs, cfg: DataConfig
