@@ -32,16 +32,16 @@ def resolve_device(name: str) -> torch.device:
 def predict_dataset(model, ds: PoseDataset, device, batch_size: int, workers: int,
                     progress: bool = False, desc: str = "eval") -> dict:
     """Run `model` over `ds` in eval mode. Returns numpy arrays: index (N,), t_pred (N, 3)
-    metres and q_pred (N, 4) in the dataset's world frame, t_true, q_true, t_err_m, r_err_deg."""
+    metres and q_pred (N, 4) in the dataset's world frame, t_true, q_true, t_err_m, r_err_deg.
+    Runs in float32 on every device (no autocast), as `fusionloc predict` does, so that eval,
+    validation and predict agree on a GPU too."""
     model.eval()
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=workers,
                         worker_init_fn=worker_init, persistent_workers=False)
     out: dict[str, list] = {k: [] for k in ("index", "t_pred", "q_pred", "t_true", "q_true")}
-    amp = device.type == "cuda"
     for batch in tqdm(loader, desc=desc, leave=False, disable=not progress):
         x = {k: batch[k].to(device) for k in model_inputs(model)}
-        with torch.autocast("cuda", enabled=amp):
-            y = model(x).float().cpu().double()
+        y = model(x).float().cpu().double()
         out["t_pred"].append(ds.norm.denormalize(y[:, :3].numpy()))
         out["q_pred"].append(qexp(y[:, 3:].numpy()))
         out["t_true"].append(batch["t"].double().numpy())

@@ -2,27 +2,33 @@
 epoch, with atomic `last.pt` / `best.pt`, a CSV metrics log, --resume, AMP on CUDA and
 DistributedDataParallel under torchrun.
 
-Outputs in RUNDIR: config.json (resolved), metrics.csv (one row per epoch; TensorBoard
-events too when `tensorboard` is installed), last.pt, best.pt (lowest validation median
-translation error, ties broken by rotation).
+Outputs in RUNDIR: config.json (resolved, with the validation split and the initialisation
+used), metrics.csv (one row per epoch; TensorBoard events too when `tensorboard` is
+installed), last.pt, best.pt (lowest validation median translation error, ties broken by
+rotation), best.json. By default best.pt is selected on frames held out of the training split
+(fusionloc.training.splits), never on the test split unless `val_split="test"` is asked for.
+
+`Trainer` does one job per step: `build` (run folder, data, model, optimiser, loader),
+`train_epoch`, `validate`, `save`; `run` loops over the epochs.
 """
 
 from __future__ import annotations
 
-import csv
+import copy
 import logging
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, DistributedSampler
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm import tqdm
 
-from fusionloc.data.dataset import DataConfig, PoseDataset, worker_init
+from fusionloc.data.dataset import DataConfig, EpochSampler, PoseDataset, worker_init
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError, FusionlocError, TrainingDivergedError
@@ -31,6 +37,11 @@ from fusionloc.evaluation.metrics import summarize_errors
 from fusionloc.models import ModelConfig, build_model
 from fusionloc.models.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 from fusionloc.models.losses import MapNetLoss
+from fusionloc.models.networks import weights_used
+from fusionloc.training import distributed
+from fusionloc.training.runlog import MetricsLog, remove_run_files, run_folder_problem, tensorboard_writer
+from fusionloc.training.splits import validation_split
+from simloc.errors import SimlocError
 from simloc.format import atomic_write_json
 
 log = logging.getLogger("fusionloc.training.train")
@@ -39,7 +50,8 @@ log = logging.getLogger("fusionloc.training.train")
 @dataclass
 class TrainConfig:
     """Training options; the defaults are the paper's recipe (Adam 1e-4, weight decay 5e-4,
-    batch 64, 224 px crops of 256 px images, 1024 points, ResNet34 with ImageNet weights)."""
+    batch 64, 224 px crops of 256 px images, 1024 points, ResNet34 with ImageNet weights when
+    they can be had), validated on frames held out of the training split."""
 
     data: str = ""
     model: str = "fusionloc"
@@ -51,7 +63,7 @@ class TrainConfig:
     lr_schedule: str = "constant"  # constant | cosine
     beta0: float = 0.0
     gamma0: float = -3.0
-    val_split: str = "test"  # test | heldout
+    val_split: str = "heldout"  # heldout | test
     val_fraction: float = 0.1
     val_every: int = 1
     max_train_frames: int | None = None
@@ -61,6 +73,7 @@ class TrainConfig:
     seed: int = 0
     init: str | None = None
     resume: bool = False
+    force: bool = False
     progress: bool = True
     model_config: ModelConfig = field(default_factory=ModelConfig)
     data_config: DataConfig = field(default_factory=DataConfig)
@@ -72,225 +85,321 @@ class TrainConfig:
         return d
 
 
-def _dist_info() -> tuple[int, int, int]:
-    """(rank, world_size, local_rank) from torchrun's environment."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
-
-
 def to_device(batch: dict, device: torch.device, inputs) -> dict:
     return {k: batch[k].to(device, non_blocking=True) for k in (*inputs, "target")}
 
 
-def split_heldout(reader: SevenScenesReader, fraction: float) -> tuple[list[int], list[int]]:
-    """Indices (train, val): the last `fraction` of each training sequence is held out."""
-    train, val = [], []
-    by_seq: dict[int, list[int]] = {}
-    for i, ref in enumerate(reader.frames):
-        by_seq.setdefault(ref.sequence, []).append(i)
-    for idx in by_seq.values():
-        k = max(1, int(round(len(idx) * fraction)))
-        train += idx[:-k]
-        val += idx[-k:]
-    return train, val
+class LossModule(nn.Module):
+    """The model and its MapNet loss as one module, so that DDP averages the gradients of the
+    loss's learnt beta and gamma with the network's: forward(batch) -> scalar loss. The loss
+    is computed in float32 with autocast off."""
+
+    def __init__(self, model: nn.Module, crit: MapNetLoss):
+        super().__init__()
+        self.model, self.crit = model, crit
+
+    def forward(self, batch: dict) -> torch.Tensor:
+        pred = self.model(batch)
+        with torch.autocast(pred.device.type, enabled=False):
+            return self.crit(pred.float(), batch["target"])
 
 
-def _csv_append(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
-
-
-def _tensorboard(out: Path):
+def _collective(fn):
+    """Run fn on this rank; every rank then agrees on whether any failed (see
+    distributed.agree), so that all stop together with the failing rank's message."""
+    result, error = None, None
     try:
-        from torch.utils.tensorboard import SummaryWriter
-    except Exception:  # tensorboard not installed
-        return None
-    return SummaryWriter(str(out / "tensorboard"))
+        result = fn()
+    except (FusionlocError, SimlocError, OSError) as e:
+        error = str(e).strip() or type(e).__name__
+    distributed.agree(error)
+    return result
+
+
+class Trainer:
+    """One training run (one rank of it under torchrun)."""
+
+    def __init__(self, cfg: TrainConfig, device: torch.device, rank: int = 0, world: int = 1):
+        self.cfg, self.device, self.rank, self.world = cfg, device, rank, world
+        self.main = rank == 0
+        self.out = Path(cfg.out)
+        self.amp = device.type == "cuda"
+        self.best: dict | None = None
+        self.last_val: dict = {}
+        self.start_epoch = 0
+        self.resume_ckpt: dict | None = None
+        self.init_ckpt: dict | None = None
+
+    # ---- build -------------------------------------------------------------------------
+    def build(self) -> Trainer:
+        """Check the run folder and read the checkpoints (every rank), then data, model,
+        optimiser, loader, and config.json."""
+        torch.manual_seed(self.cfg.seed + self.rank)
+        if self.device.type == "cuda":
+            torch.backends.cudnn.benchmark = True  # fixed input sizes
+        _collective(self._check_folder)
+        _collective(self._read_checkpoints)
+        _collective(self._build_data)
+        _collective(self._build_model)
+        self._build_optimiser()
+        self._build_loader()
+        _collective(self._write_config)
+        return self
+
+    def _check_folder(self) -> None:
+        problem = run_folder_problem(self.out, self.cfg.resume, self.cfg.force)
+        if problem:
+            raise ConfigError(problem)
+
+    def _read_checkpoints(self) -> None:
+        cfg = self.cfg
+        if cfg.resume:
+            ck = load_checkpoint(self.out / "last.pt")
+            if ck["model"] != cfg.model:
+                raise FusionlocError(f"{self.out / 'last.pt'} is of model {ck['model']!r}, not {cfg.model!r}")
+            cfg.model_config = ModelConfig.from_dict(ck["model_config"])
+            cfg.data_config = DataConfig.from_dict(ck["data_config"])
+            self.resume_ckpt = ck
+        elif cfg.init:
+            self.init_ckpt = load_checkpoint(cfg.init, expect_model=cfg.model)
+            cfg.model_config = ModelConfig.from_dict(self.init_ckpt["model_config"])
+
+    def _build_data(self) -> None:
+        cfg, dcfg = self.cfg, self.cfg.data_config
+        reader = SevenScenesReader(cfg.data, "train", skip_bad=dcfg.skip_bad)
+        tr, va, self.split_info = validation_split(reader, cfg.val_split, cfg.val_fraction,
+                                                   cfg.max_train_frames, cfg.max_val_frames)
+        if va is None:
+            val_reader = SevenScenesReader(cfg.data, "test", skip_bad=dcfg.skip_bad,
+                                           max_frames=cfg.max_val_frames)
+        else:
+            val_reader = reader.subset(va)
+        self.reader = reader.subset(tr)
+        self.val_frames = len(val_reader)
+        ck = self.resume_ckpt
+        self.norm = (PoseNormalization.from_dict(ck["normalization"]) if ck
+                     else PoseNormalization.fit(self.reader.poses[:, :3, 3]))
+        # validation is sharded over the ranks: this rank's every world-th frame
+        shard = list(range(self.rank, len(val_reader), self.world))
+        self.val_reader = val_reader.subset(shard) if shard else None
+
+    def _build_model(self) -> None:
+        cfg = self.cfg
+        ck = self.resume_ckpt or self.init_ckpt
+        if ck is not None:  # pretrained weights are not needed when resuming or fine-tuning
+            model = model_from_checkpoint(ck, cfg.init or str(self.out / "last.pt"))
+            self.weights = (self.resume_ckpt.get("pretrained_used", "checkpoint") if self.resume_ckpt
+                            else f"checkpoint {cfg.init}")
+        else:
+            model = build_model(cfg.model, cfg.model_config)
+            self.weights = weights_used(model)
+        self.model = model.to(self.device)
+        self.crit = MapNetLoss(cfg.beta0, cfg.gamma0).to(self.device)
+        self.module: nn.Module = LossModule(self.model, self.crit)
+        if self.world > 1:
+            self.module = nn.parallel.DistributedDataParallel(
+                self.module, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+        inputs = model.inputs
+        self.train_ds = PoseDataset(self.reader, inputs, cfg.data_config, self.norm, train=True,
+                                    seed=cfg.seed)
+        val_cfg = copy.deepcopy(cfg.data_config)
+        self.val_ds = (PoseDataset(self.val_reader, inputs, val_cfg, self.norm, train=False,
+                                   seed=cfg.seed) if self.val_reader is not None else None)
+
+    def _build_optimiser(self) -> None:
+        cfg = self.cfg
+        params = list(self.model.parameters()) + list(self.crit.parameters())
+        self.opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        if cfg.lr_schedule == "cosine":
+            self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(cfg.epochs, 1))
+        elif cfg.lr_schedule == "constant":
+            self.sched = torch.optim.lr_scheduler.ConstantLR(self.opt, factor=1.0, total_iters=0)
+        else:
+            raise ConfigError(f"unknown lr schedule {cfg.lr_schedule!r}; expected constant or cosine")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        ck = self.resume_ckpt
+        if ck:
+            self.crit.load_state_dict(ck["loss_state"])
+            self.opt.load_state_dict(ck["optimizer"])
+            self.sched.load_state_dict(ck["scheduler"])
+            if ck.get("scaler"):
+                self.scaler.load_state_dict(ck["scaler"])
+            self.start_epoch = int(ck["epoch"]) + 1
+            self.best = ck.get("best")
+            self.last_val = self.best or {}
+
+    def _build_loader(self) -> None:
+        """Shuffled (per rank under DDP: every rank gets the same number of samples, the
+        last partial share padded by DistributedSampler rather than dropped), with the epoch
+        carried by each key so that persistent workers draw fresh crops and points."""
+        cfg = self.cfg
+        g = torch.Generator().manual_seed(cfg.seed)
+        if self.world > 1:
+            base = DistributedSampler(self.train_ds, num_replicas=self.world, rank=self.rank,
+                                      shuffle=True, seed=cfg.seed, drop_last=False)
+        else:
+            base = RandomSampler(self.train_ds, generator=g)
+        self.sampler = EpochSampler(base)
+        per_rank = len(self.sampler)  # the same on every rank
+        self.loader = DataLoader(
+            self.train_ds, batch_size=cfg.batch_size, sampler=self.sampler,
+            num_workers=cfg.workers, worker_init_fn=worker_init,
+            drop_last=per_rank >= 2 * cfg.batch_size, generator=g,
+            persistent_workers=cfg.workers > 0 and cfg.data_config.cache,
+            pin_memory=self.device.type == "cuda")
+
+    def _write_config(self) -> None:
+        if self.cfg.force and not self.cfg.resume and self.main:
+            removed = remove_run_files(self.out)
+            if removed:
+                log.warning("--force: removed %s from %s", ", ".join(removed), self.out)
+        if self.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            atomic_write_json(self.out / "config.json", {
+                **self.cfg.to_dict(), "normalization": self.norm.to_dict(),
+                "world_size": self.world, "train_frames": len(self.train_ds),
+                "val_frames": self.val_frames, "validation": self.split_info,
+                "model_selection_on_test": self.cfg.val_split == "test",
+                "pretrained_used": self.weights})
+            self.metrics_log = MetricsLog(self.out / "metrics.csv",
+                                          keep_epochs=self.start_epoch if self.cfg.resume else None)
+            self.tb = tensorboard_writer(self.out)
+        if self.cfg.val_split == "test":
+            log.warning("best.pt is selected on the test split (--val-split test); its test "
+                        "error is not an unbiased estimate")
+
+    # ---- epoch -------------------------------------------------------------------------
+    def train_epoch(self, epoch: int) -> dict:
+        """One pass over the training data; returns the metrics.csv fields of training."""
+        cfg = self.cfg
+        self.module.train()
+        self.sampler.set_epoch(epoch)
+        self.train_ds.set_epoch(epoch)
+        t0, seen, steps, loss_sum = time.time(), 0, 0, 0.0
+        bar = tqdm(self.loader, desc=f"{cfg.model} epoch {epoch + 1}/{cfg.epochs}", leave=False,
+                   disable=not (self.main and cfg.progress))
+        for batch in bar:
+            x = to_device(batch, self.device, self.model.inputs)
+            self.opt.zero_grad(set_to_none=True)
+            with torch.autocast(self.device.type, enabled=self.amp):
+                loss = self.module(x)
+            loss_value = loss.item()  # one device sync per step
+            if not math.isfinite(loss_value):
+                raise TrainingDivergedError(f"loss became {loss_value} at epoch {epoch + 1}")
+            self.scaler.scale(loss).backward()
+            self.scaler.step(self.opt)
+            self.scaler.update()
+            n = x["target"].shape[0]
+            seen, steps, loss_sum = seen + n, steps + 1, loss_sum + loss_value * n
+            post = {"loss": f"{loss_value:.3f}"}
+            if self.last_val:
+                post["val_med"] = (f"{self.last_val['median_translation_m']:.3f}m/"
+                                   f"{self.last_val['median_rotation_deg']:.1f}deg")
+            bar.set_postfix(post)
+        if steps == 0:
+            raise FusionlocError(f"epoch {epoch + 1}: no training step ({len(self.sampler)} "
+                                 f"samples on this process, batch size {cfg.batch_size})")
+        self.sched.step()
+        dt = time.time() - t0
+        return {"epoch": epoch + 1, "train_loss": loss_sum / seen,
+                "train_samples_per_s": seen * self.world / max(dt, 1e-9), "train_steps": steps,
+                "lr": self.opt.param_groups[0]["lr"], "beta": self.crit.beta.item(),
+                "gamma": self.crit.gamma.item()}
+
+    def validates(self, epoch: int) -> bool:
+        return (epoch + 1) % self.cfg.val_every == 0 or epoch + 1 == self.cfg.epochs
+
+    def validate(self) -> dict:
+        """Errors on the validation set, each rank predicting its shard; every rank returns
+        the metrics of the whole set (with rank 0's BatchNorm statistics, those it saves)."""
+        distributed.broadcast_buffers(self.model)
+        if self.val_ds is not None:
+            res = predict_dataset(self.model, self.val_ds, self.device, self.cfg.batch_size,
+                                  self.cfg.workers)
+            parts = {"t": res["t_err_m"], "r": res["r_err_deg"]}
+        else:
+            parts = {"t": np.zeros(0), "r": np.zeros(0)}
+        parts = distributed.gather_arrays(parts)
+        return summarize_errors(parts["t"], parts["r"])
+
+    def improves(self, metrics: dict) -> bool:
+        key = (metrics["median_translation_m"], metrics["median_rotation_deg"])
+        return self.best is None or key < (self.best["median_translation_m"],
+                                           self.best["median_rotation_deg"])
+
+    # ---- save --------------------------------------------------------------------------
+    def checkpoint(self, epoch: int, metrics: dict) -> dict:
+        cfg = self.cfg
+        return {
+            "model": cfg.model, "model_config": cfg.model_config.to_dict(),
+            "data_config": cfg.data_config.to_dict(), "normalization": self.norm.to_dict(),
+            "rig": self.reader.rig.to_json(), "state_dict": self.model.state_dict(),
+            "loss_state": self.crit.state_dict(), "optimizer": self.opt.state_dict(),
+            "scheduler": self.sched.state_dict(), "scaler": self.scaler.state_dict(),
+            "epoch": epoch, "metrics": metrics, "best": self.best,
+            "train_config": cfg.to_dict(), "seed": cfg.seed, "validation": self.split_info,
+            "pretrained_used": self.weights,
+        }
+
+    def save(self, epoch: int, row: dict, metrics: dict, improved: bool) -> None:
+        """best.pt (when improved), last.pt, the metrics.csv row and TensorBoard (rank 0)."""
+        if not self.main:
+            return
+        ckpt = self.checkpoint(epoch, metrics)
+        if improved:
+            save_checkpoint(self.out / "best.pt", ckpt)
+        save_checkpoint(self.out / "last.pt", ckpt)
+        self.metrics_log.append(row)
+        if self.tb is not None:
+            for k, v in row.items():
+                if k != "epoch" and isinstance(v, float) and math.isfinite(v):
+                    self.tb.add_scalar(k, v, epoch + 1)
+        msg = (f"{self.cfg.model} epoch {epoch + 1}/{self.cfg.epochs}: loss "
+               f"{row['train_loss']:.3f}, {row['train_samples_per_s']:.1f} samples/s")
+        if metrics:
+            msg += (f", val median {metrics['median_translation_m']:.3f} m "
+                    f"{metrics['median_rotation_deg']:.2f} deg")
+        tqdm.write(msg) if self.cfg.progress else log.info(msg)
+
+    # ---- run ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Train from start_epoch to cfg.epochs; returns the best validation metrics."""
+        if self.main:
+            log.info("%s: %d training frames, validation on %s (%d frames); image backbone: %s",
+                     self.cfg.model, len(self.train_ds), self.split_info["description"],
+                     self.val_frames, self.weights)
+        for epoch in range(self.start_epoch, self.cfg.epochs):
+            t0 = time.time()
+            row = self.train_epoch(epoch)
+            metrics, improved = {}, False
+            if self.validates(epoch):
+                metrics = self.validate()
+                self.last_val = metrics
+                row.update({f"val_{k}": v for k, v in metrics.items()})
+                improved = self.improves(metrics)
+                if improved:
+                    self.best = {**metrics, "epoch": epoch + 1}
+            row["epoch_time_s"] = time.time() - t0
+            self.save(epoch, row, metrics, improved)
+            distributed.barrier()
+        if self.main:
+            if self.tb is not None:
+                self.tb.close()
+            atomic_write_json(self.out / "best.json", self.best or {})
+        return self.best or {}
 
 
 def train(cfg: TrainConfig) -> dict:
     """Train as configured; returns the best validation metrics. Resumable (cfg.resume)."""
-    rank, world, local_rank = _dist_info()
-    distributed = world > 1
+    rank, world, local_rank = distributed.dist_info()
     device = resolve_device(cfg.device)
-    if distributed:
+    if world > 1:
         if device.type == "cuda":
             device = torch.device("cuda", local_rank)
             torch.cuda.set_device(device)
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        distributed.init_group(device)
     try:
-        return _train(cfg, device, rank, world)
+        return Trainer(cfg, device, rank, world).build().run()
     finally:
-        if distributed:
+        if world > 1 and dist.is_initialized():
             dist.destroy_process_group()
-
-
-def _train(cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dict:
-    out = Path(cfg.out)
-    main = rank == 0
-    torch.manual_seed(cfg.seed + rank)
-    last_path = out / "last.pt"
-    resume_ckpt = None
-    if cfg.resume:
-        resume_ckpt = load_checkpoint(last_path)
-        if resume_ckpt["model"] != cfg.model:
-            raise FusionlocError(f"{last_path} is of model {resume_ckpt['model']!r}, not {cfg.model!r}")
-        cfg.model_config = ModelConfig.from_dict(resume_ckpt["model_config"])
-        cfg.data_config = DataConfig.from_dict(resume_ckpt["data_config"])
-    elif main and last_path.exists():
-        raise FusionlocError(f"{out} already holds a run (last.pt); pass --resume or another --out")
-
-    init_ckpt = None
-    if cfg.init and resume_ckpt is None:
-        init_ckpt = load_checkpoint(cfg.init, expect_model=cfg.model)
-        cfg.model_config = ModelConfig.from_dict(init_ckpt["model_config"])
-
-    # data
-    reader = SevenScenesReader(cfg.data, "train", skip_bad=cfg.data_config.skip_bad,
-                               max_frames=cfg.max_train_frames)
-    if cfg.val_split == "heldout":
-        tr_idx, va_idx = split_heldout(reader, cfg.val_fraction)
-        val_reader = reader.subset(va_idx)
-        reader = reader.subset(tr_idx)
-    elif cfg.val_split == "test":
-        val_reader = SevenScenesReader(cfg.data, "test", skip_bad=cfg.data_config.skip_bad,
-                                       max_frames=cfg.max_val_frames)
-    else:
-        raise ConfigError(f"unknown validation split {cfg.val_split!r}; expected test or heldout")
-    norm = (PoseNormalization.from_dict(resume_ckpt["normalization"]) if resume_ckpt
-            else PoseNormalization.fit(reader.poses[:, :3, 3]))
-
-    # model (pretrained weights are not needed when resuming or fine-tuning)
-    mcfg = cfg.model_config
-    if resume_ckpt or init_ckpt:
-        model = model_from_checkpoint(resume_ckpt or init_ckpt, cfg.init or str(last_path))
-    else:
-        model = build_model(cfg.model, mcfg)
-    inputs = model.inputs
-    model.to(device)
-    train_ds = PoseDataset(reader, inputs, cfg.data_config, norm, train=True, seed=cfg.seed)
-    val_cfg = DataConfig.from_dict(cfg.data_config.to_dict())
-    val_ds = PoseDataset(val_reader, inputs, val_cfg, norm, train=False, seed=cfg.seed)
-
-    crit = MapNetLoss(cfg.beta0, cfg.gamma0).to(device)
-    params = list(model.parameters()) + list(crit.parameters())
-    opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    if cfg.lr_schedule == "cosine":
-        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(cfg.epochs, 1))
-    elif cfg.lr_schedule == "constant":
-        sched = torch.optim.lr_scheduler.ConstantLR(opt, factor=1.0, total_iters=0)
-    else:
-        raise ConfigError(f"unknown lr schedule {cfg.lr_schedule!r}; expected constant or cosine")
-    start_epoch, best = 0, None
-    if resume_ckpt:
-        crit.load_state_dict(resume_ckpt["loss_state"])
-        opt.load_state_dict(resume_ckpt["optimizer"])
-        sched.load_state_dict(resume_ckpt["scheduler"])
-        start_epoch = int(resume_ckpt["epoch"]) + 1
-        best = resume_ckpt.get("best")
-
-    ddp_model = model
-    sampler = None
-    if world > 1:
-        ddp_model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
-        sampler = DistributedSampler(train_ds, num_replicas=world, rank=rank, shuffle=True,
-                                     seed=cfg.seed, drop_last=True)
-    g = torch.Generator().manual_seed(cfg.seed)
-    drop_last = len(train_ds) >= 2 * cfg.batch_size
-    loader = DataLoader(train_ds, batch_size=cfg.batch_size, shuffle=sampler is None,
-                        sampler=sampler, num_workers=cfg.workers, worker_init_fn=worker_init,
-                        drop_last=drop_last or sampler is not None, generator=g,
-                        persistent_workers=cfg.workers > 0 and cfg.data_config.cache,
-                        pin_memory=device.type == "cuda")
-    amp = device.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=amp)
-
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out / "config.json", {**cfg.to_dict(), "normalization": norm.to_dict(),
-                                                "world_size": world,
-                                                "train_frames": len(train_ds),
-                                                "val_frames": len(val_ds)})
-    tb = _tensorboard(out) if main else None
-
-    def ckpt_dict(epoch: int, metrics: dict) -> dict:
-        return {
-            "model": cfg.model, "model_config": cfg.model_config.to_dict(),
-            "data_config": cfg.data_config.to_dict(), "normalization": norm.to_dict(),
-            "rig": reader.rig.to_json(), "state_dict": model.state_dict(),
-            "loss_state": crit.state_dict(), "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(), "epoch": epoch, "metrics": metrics, "best": best,
-            "train_config": cfg.to_dict(), "seed": cfg.seed,
-        }
-
-    last_val = best or {}
-    for epoch in range(start_epoch, cfg.epochs):
-        ddp_model.train()
-        train_ds.set_epoch(epoch)
-        if sampler is not None:
-            sampler.set_epoch(epoch)
-        t0, seen, loss_sum = time.time(), 0, 0.0
-        bar = tqdm(loader, desc=f"{cfg.model} epoch {epoch + 1}/{cfg.epochs}", leave=False,
-                   disable=not (main and cfg.progress))
-        for batch in bar:
-            x = to_device(batch, device, inputs)
-            opt.zero_grad(set_to_none=True)
-            with torch.autocast("cuda", enabled=amp):
-                pred = ddp_model(x)
-            loss = crit(pred.float(), x["target"])
-            loss_value = loss.item()  # one device sync per step
-            if not math.isfinite(loss_value):
-                raise TrainingDivergedError(f"loss became {loss_value} at epoch {epoch + 1}")
-            scaler.scale(loss).backward()
-            scaler.step(opt)
-            scaler.update()
-            n = x["target"].shape[0]
-            seen += n
-            loss_sum += loss_value * n
-            post = {"loss": f"{loss_value:.3f}"}
-            if best is not None:
-                post["val_med"] = (f"{last_val['median_translation_m']:.3f}m/"
-                                   f"{last_val['median_rotation_deg']:.1f}deg")
-            bar.set_postfix(post)
-        sched.step()
-        train_time = time.time() - t0
-        row = {"epoch": epoch + 1, "train_loss": loss_sum / max(seen, 1),
-               "train_samples_per_s": seen * world / max(train_time, 1e-9),
-               "lr": opt.param_groups[0]["lr"], "beta": crit.beta.item(),
-               "gamma": crit.gamma.item()}
-        metrics: dict = {}
-        if main and ((epoch + 1) % cfg.val_every == 0 or epoch + 1 == cfg.epochs):
-            res = predict_dataset(model, val_ds, device, cfg.batch_size, cfg.workers)
-            metrics = summarize_errors(res["t_err_m"], res["r_err_deg"])
-            last_val = metrics
-            row.update({f"val_{k}": v for k, v in metrics.items() if k != "frames"})
-            key = (metrics["median_translation_m"], metrics["median_rotation_deg"])
-            if best is None or key < (best["median_translation_m"], best["median_rotation_deg"]):
-                best = {**metrics, "epoch": epoch + 1}
-                save_checkpoint(out / "best.pt", ckpt_dict(epoch, metrics))
-        row["epoch_time_s"] = time.time() - t0
-        if main:
-            save_checkpoint(last_path, ckpt_dict(epoch, metrics))
-            _csv_append(out / "metrics.csv", row)
-            if tb is not None:
-                for k, v in row.items():
-                    if k != "epoch" and isinstance(v, float) and math.isfinite(v):
-                        tb.add_scalar(k, v, epoch + 1)
-            msg = (f"{cfg.model} epoch {epoch + 1}/{cfg.epochs}: loss {row['train_loss']:.3f}, "
-                   f"{row['train_samples_per_s']:.1f} samples/s")
-            if metrics:
-                msg += (f", val median {metrics['median_translation_m']:.3f} m "
-                        f"{metrics['median_rotation_deg']:.2f} deg")
-            tqdm.write(msg) if cfg.progress else log.info(msg)
-        if world > 1:
-            dist.barrier()
-    if tb is not None:
-        tb.close()
-    if main:
-        atomic_write_json(out / "best.json", best or {})
-    return best or {}
