@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 import warnings
@@ -31,21 +32,40 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def int_in(lo: int, hi: int | None = None):
-    """argparse type: an integer in [lo, hi]; the message gives the allowed range."""
+def numeric(kind: type = int, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False, hi_open: bool = False):
+    """An argparse `type=` that parses an int or a finite float and range-checks it at parse
+    time: numeric(int, 1) is an integer >= 1, numeric(float, 0, 1, True, True) a number in
+    (0, 1). A bad value ends in argparse's usage error (exit status 2) naming the flag, the
+    value and the allowed range, e.g. "argument --epochs: expected an integer >= 1, got '0'"."""
+    noun = "an integer" if kind is int else "a number"
+    if lo is not None and hi is not None:
+        want = f"{noun} in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    elif lo is not None:
+        want = f"{noun} {'>' if lo_open else '>='} {lo:g}"
+    elif hi is not None:
+        want = f"{noun} {'<' if hi_open else '<='} {hi:g}"
+    else:
+        want = "a finite number" if kind is float else noun
 
-    def parse(text: str) -> int:
+    def parse(text: str):
         try:
-            v = int(text)
-        except ValueError:
-            v = None
-        if v is None or v < lo or (hi is not None and v > hi):
-            want = f"an integer >= {lo}" if hi is None else f"an integer in [{lo}, {hi}]"
+            v = kind(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        bad = (kind is float and not math.isfinite(v)
+               or lo is not None and (v < lo or lo_open and v == lo)
+               or hi is not None and (v > hi or hi_open and v == hi))
+        if bad:
             raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}")
         return v
 
-    parse.__name__ = "int"
+    parse.__name__ = want  # argparse's fallback message names the type by it
     return parse
+
+
+POSITIVE = numeric(int, 1)
+NON_NEGATIVE = numeric(int, 0)
 
 
 def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
@@ -56,36 +76,44 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
                        help="fusionloc, pointnet_pose, depth_posenet, posenet, rgbd_posenet")
         p.add_argument("--out", default=None, help="run folder (default: runs/<scene>-<model>)")
         p.add_argument("--resume", action="store_true", help="continue from RUNDIR/last.pt")
+        p.add_argument("--force", action="store_true",
+                       help="train over a run folder that holds a run (its run files are "
+                            "removed first; nothing else in the folder is)")
         p.add_argument("--init", default=None, metavar="CKPT",
                        help="start from the weights of a checkpoint of the same model "
                             "(e.g. trained on synthetic data) and fine-tune")
     g = p.add_argument_group("optimisation")
-    g.add_argument("--epochs", type=int, default=100)
-    g.add_argument("--batch-size", type=int, default=64, help="per process under torchrun")
-    g.add_argument("--lr", type=float, default=1e-4)
-    g.add_argument("--weight-decay", type=float, default=5e-4)
+    g.add_argument("--epochs", type=POSITIVE, default=100)
+    g.add_argument("--batch-size", type=POSITIVE, default=64, help="per process under torchrun")
+    g.add_argument("--lr", type=numeric(float, 0, lo_open=True), default=1e-4)
+    g.add_argument("--weight-decay", type=numeric(float, 0), default=5e-4)
     g.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant")
-    g.add_argument("--beta0", type=float, default=0.0, help="initial beta of the MapNet loss")
-    g.add_argument("--gamma0", type=float, default=-3.0, help="initial gamma of the MapNet loss")
+    g.add_argument("--beta0", type=numeric(float), default=0.0, help="initial beta of the MapNet loss")
+    g.add_argument("--gamma0", type=numeric(float), default=-3.0, help="initial gamma of the MapNet loss")
     g = p.add_argument_group("model")
     g.add_argument("--backbone", default="resnet34", help="resnet18, resnet34 or resnet50")
-    g.add_argument("--pretrained", default="imagenet", metavar="imagenet|PATH|none",
-                   help="ImageNet weights (cached or downloadable), a torchvision state dict, "
-                        "or none (random initialisation, with a warning)")
-    g.add_argument("--feat-dim", type=int, default=1024, help="FC size after the ResNet")
-    g.add_argument("--fusion-dim", type=int, default=1024, help="FC size after concatenation")
-    g.add_argument("--dropout", type=float, default=0.5)
+    g.add_argument("--pretrained", default="auto", metavar="auto|imagenet|PATH|none",
+                   help="auto: ImageNet weights when cached or downloadable, else random "
+                        "initialisation with a loud warning; imagenet: fail without them; a "
+                        "torchvision state dict; or none (random initialisation, with a "
+                        "warning). config.json and the reports say which was used")
+    g.add_argument("--feat-dim", type=POSITIVE, default=1024, help="FC size after the ResNet")
+    g.add_argument("--fusion-dim", type=POSITIVE, default=1024, help="FC size after concatenation")
+    g.add_argument("--dropout", type=numeric(float, 0, 1, hi_open=True), default=0.5)
+    g.add_argument("--theta-dim", type=NON_NEGATIVE, default=1024,
+                   help="width of the theta MLP after PointNet's max pool (the paper's "
+                        "f = theta(MAX[h(x)]); 0: none)")
     g.add_argument("--no-attention", action="store_true", help="drop the AtLoc attention block")
     g.add_argument("--point-net", choices=["paper", "small"], default="paper",
                    help="PointNet++ SA configuration: paper (SSG 512/128, 1024 global) or small "
                         "(CPU-friendly: 128/32, 512 global)")
-    g.add_argument("--point-scale", type=float, default=None,
+    g.add_argument("--point-scale", type=numeric(float, 0, lo_open=True), default=None,
                    help="divide points (m) by this before PointNet++ (default 2.0)")
     g = p.add_argument_group("data")
-    g.add_argument("--image-size", type=int, default=224, help="square crop side, px")
-    g.add_argument("--resize", type=int, default=None,
+    g.add_argument("--image-size", type=numeric(int, 8), default=224, help="square crop side, px")
+    g.add_argument("--resize", type=numeric(int, 8), default=None,
                    help="shorter side before cropping (default: image-size * 256 / 224)")
-    g.add_argument("--points", type=int, default=1024, help="pseudo-LiDAR points per frame")
+    g.add_argument("--points", type=POSITIVE, default=1024, help="pseudo-LiDAR points per frame")
     g.add_argument("--sampling", choices=["random", "fps"], default="random")
     g.add_argument("--few-points", choices=["replace", "skip"], default="replace",
                    help="frames with fewer valid points than --points: sample with replacement "
@@ -97,20 +125,23 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
                    help="skip missing/corrupt frames with a warning instead of failing")
     g.add_argument("--cache", action="store_true",
                    help="keep decoded, resized frames in memory (per loader worker)")
-    g.add_argument("--max-train-frames", type=int, default=None,
+    g.add_argument("--max-train-frames", type=POSITIVE, default=None,
                    help="use an evenly spaced subset of the training frames")
-    g.add_argument("--max-val-frames", type=int, default=None,
+    g.add_argument("--max-val-frames", type=POSITIVE, default=None,
                    help="use an evenly spaced subset of the validation frames")
-    g.add_argument("--val-split", choices=["test", "heldout"], default="test",
-                   help="validate on the test split, or on the held-out end of each training "
-                        "sequence")
-    g.add_argument("--val-fraction", type=float, default=0.1)
-    g.add_argument("--val-every", type=int, default=1, help="validate every N epochs")
+    g.add_argument("--val-split", choices=["heldout", "test"], default="heldout",
+                   help="the frames that select best.pt: heldout (a whole training sequence "
+                        "when there are three or more, else the end block of each with a gap "
+                        "before it) or test (for reproducing papers; marked in config.json, "
+                        "metrics.json and the reports)")
+    g.add_argument("--val-fraction", type=numeric(float, 0, 1, True, True), default=0.1,
+                   help="share of each training sequence held out (with two or fewer)")
+    g.add_argument("--val-every", type=POSITIVE, default=1, help="validate every N epochs")
     g = p.add_argument_group("run")
     g.add_argument("--device", default="cpu", help="cpu or cuda (AMP is used on CUDA)")
-    g.add_argument("--workers", type=int, default=2, help="DataLoader worker processes")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    g.add_argument("--workers", type=NON_NEGATIVE, default=2, help="DataLoader worker processes")
+    g.add_argument("--seed", type=NON_NEGATIVE, default=0)
+    g.add_argument("--threads", type=POSITIVE, default=None, help="torch CPU threads")
     g.add_argument("--no-progress", action="store_true")
 
 
@@ -127,8 +158,11 @@ def train_config_from_args(a: argparse.Namespace):
         point.point_scale = a.point_scale
     mcfg = ModelConfig(backbone=a.backbone, pretrained=a.pretrained, feat_dim=a.feat_dim,
                        fusion_dim=a.fusion_dim, dropout=a.dropout,
-                       attention=not a.no_attention, point=point)
+                       attention=not a.no_attention, point=point, theta_dim=a.theta_dim)
     img = ImageConfig.for_size(a.image_size)
+    if a.resize is not None and a.resize < a.image_size:
+        raise FusionlocError(f"--resize {a.resize} is smaller than --image-size {a.image_size}: "
+                             "expected a shorter side >= the crop")
     if a.resize is not None:
         img = ImageConfig(resize=a.resize, crop=a.image_size)
     dcfg = DataConfig(image=img, sampling=SamplingConfig(num_points=a.points, method=a.sampling,
@@ -141,7 +175,8 @@ def train_config_from_args(a: argparse.Namespace):
         val_split=a.val_split, val_fraction=a.val_fraction, val_every=a.val_every,
         max_train_frames=a.max_train_frames, max_val_frames=a.max_val_frames, device=a.device,
         workers=a.workers, seed=a.seed, init=getattr(a, "init", None),
-        resume=getattr(a, "resume", False), progress=not a.no_progress,
+        resume=getattr(a, "resume", False), force=getattr(a, "force", False),
+        progress=not a.no_progress,
         model_config=mcfg, data_config=dcfg)
 
 
@@ -222,6 +257,7 @@ def cmd_demo(a) -> int:
                                width=a.width, height=a.height, epochs=a.epochs,
                                image_size=a.image_size, points=a.points,
                                train_frames=a.train_frames, seed=a.seed,
+                               sensor=a.sensor, val_split=a.val_split,
                                workers=a.workers, device=a.device, models=a.models,
                                progress=not a.no_progress))
     print(path.read_text(), end="")
@@ -237,9 +273,11 @@ def add_study_parser(sub, formatter_class) -> None:
     s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
     s.add_argument("--depth", default=study_module.DEFAULT_DEPTH,
                    help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]")
-    s.add_argument("--seeds", type=int_in(1), default=1, help="training seeds per cell (mean and spread reported)")
+    s.add_argument("--seeds", type=numeric(int, 1), default=1,
+                   help="training seeds per cell (mean and spread reported)")
     s.add_argument("--out", default="runs/study")
-    s.add_argument("--degrade-workers", type=int_in(0), default=2, help="processes making each condition's dataset")
+    s.add_argument("--degrade-workers", type=numeric(int, 1), default=2,
+                   help="processes making each condition's dataset")
     add_train_options(s, per_run=False)
     s.set_defaults(_run=cmd_study)
 
@@ -274,9 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--split", default="test", choices=["train", "test", "all"])
     e.add_argument("--out", default=None, help="default: <checkpoint folder>/eval_<split>")
     e.add_argument("--device", default="cpu")
-    e.add_argument("--batch-size", type=int_in(1), default=32)
-    e.add_argument("--workers", type=int_in(0), default=2)
-    e.add_argument("--max-frames", type=int_in(1), default=None)
+    e.add_argument("--batch-size", type=numeric(int, 1), default=32)
+    e.add_argument("--workers", type=numeric(int, 0), default=2)
+    e.add_argument("--max-frames", type=numeric(int, 1), default=None)
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(_run=cmd_eval)
 
@@ -310,18 +348,22 @@ def build_parser() -> argparse.ArgumentParser:
     dm = sub.add_parser("demo", help="the main job: render room, train three models, report",
                         formatter_class=fmt)
     dm.add_argument("--out", default=d.out)
-    dm.add_argument("--frames", type=int_in(2), default=d.frames, help="frames rendered in all")
-    dm.add_argument("--sequences", type=int_in(2), default=d.sequences, help="one of them is the test")
-    dm.add_argument("--width", type=int_in(16), default=d.width)
-    dm.add_argument("--height", type=int_in(16), default=d.height)
-    dm.add_argument("--epochs", type=int_in(1), default=d.epochs)
-    dm.add_argument("--image-size", type=int_in(8), default=d.image_size)
-    dm.add_argument("--points", type=int_in(1), default=d.points)
-    dm.add_argument("--train-frames", type=int_in(1), default=d.train_frames,
+    dm.add_argument("--frames", type=POSITIVE, default=d.frames, help="frames rendered in all")
+    dm.add_argument("--sequences", type=numeric(int, 2), default=d.sequences,
+                    help="one of them is the test")
+    dm.add_argument("--width", type=numeric(int, 8), default=d.width)
+    dm.add_argument("--height", type=numeric(int, 8), default=d.height)
+    dm.add_argument("--epochs", type=POSITIVE, default=d.epochs)
+    dm.add_argument("--image-size", type=numeric(int, 8), default=d.image_size)
+    dm.add_argument("--points", type=POSITIVE, default=d.points)
+    dm.add_argument("--train-frames", type=POSITIVE, default=d.train_frames,
                     help="evenly spaced training frames used")
+    dm.add_argument("--sensor", default=d.sensor, help="simloc sensor model of the rendered depth")
+    dm.add_argument("--val-split", choices=["heldout", "test"], default=d.val_split,
+                    help="frames that select best.pt (test: marked in the report)")
     dm.add_argument("--models", default=d.models)
-    dm.add_argument("--seed", type=int_in(0), default=d.seed)
-    dm.add_argument("--workers", type=int_in(0), default=d.workers)
+    dm.add_argument("--seed", type=NON_NEGATIVE, default=d.seed)
+    dm.add_argument("--workers", type=NON_NEGATIVE, default=d.workers)
     dm.add_argument("--device", default=d.device)
     dm.add_argument("--no-progress", action="store_true")
     dm.set_defaults(_run=cmd_demo)

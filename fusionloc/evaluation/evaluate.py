@@ -58,6 +58,18 @@ def dataset_info(root: Path) -> dict:
     return info
 
 
+def selection_info(ckpt: dict, path: str) -> dict:
+    """How the checkpoint was chosen and initialised, for metrics.json and the reports:
+    checkpoint_kind (best / last / the file's stem), val_split, model_selection_on_test,
+    pretrained_used (checkpoints written before these were recorded: 'unknown')."""
+    tc = ckpt.get("train_config") or {}
+    val_split = tc.get("val_split", "unknown")
+    return {"checkpoint_kind": Path(path).stem, "val_split": val_split,
+            "model_selection_on_test": val_split == "test",
+            "validation": ckpt.get("validation"),
+            "pretrained_used": ckpt.get("pretrained_used", "unknown")}
+
+
 def evaluate(cfg: EvalConfig) -> dict:
     """Evaluate and write the files; returns the metrics dict (as in metrics.json)."""
     ckpt = load_checkpoint(cfg.checkpoint)
@@ -91,6 +103,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         atomic_write_text(out / "predictions.csv", buf.getvalue())
 
     metrics = summarize_errors(res["t_err_m"], res["r_err_deg"])
+    metrics.update(selection_info(ckpt, cfg.checkpoint))
     baseline = translation_error(res["t_true"], np.tile(np.asarray(norm.mean), (len(refs), 1)))
     metrics.update({
         "baseline_mean_position_median_translation_m": float(np.median(baseline)),

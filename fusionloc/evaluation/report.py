@@ -1,6 +1,11 @@
 """`fusionloc report`: a Markdown table like the paper's Table II (median translation m,
 rotation deg per scene and model) from eval folders, with the paper's own numbers beside
-ours when the data is the real 7-Scenes. Also writes report.csv and report.json."""
+ours when the data is the real 7-Scenes. Also writes report.csv and report.json.
+
+An eval of last.pt (`checkpoint_kind` last, as `fusionloc protocol` writes into
+eval_test_last) is paired with its run's best.pt row and shown in its own columns. Cells of
+checkpoints selected on the test split are marked, and the notes say how each model's image
+backbone was initialised."""
 
 from __future__ import annotations
 
@@ -66,18 +71,74 @@ def collect(paths: list[str | Path]) -> list[dict]:
         ds = m.get("dataset", {})
         rows.append({"scene": ds.get("scene", f.parent.name), "synthetic": ds.get("synthetic", True),
                      "model": m.get("model", "?"), "split": m.get("split", "test"),
+                     "checkpoint_kind": m.get("checkpoint_kind", Path(str(m.get("checkpoint", "best"))).stem),
+                     "val_split": m.get("val_split", "unknown"),
+                     "model_selection_on_test": bool(m.get("model_selection_on_test", False)),
+                     "pretrained_used": m.get("pretrained_used", "unknown"),
                      "median_translation_m": m["median_translation_m"],
                      "median_rotation_deg": m["median_rotation_deg"],
                      "mean_translation_m": m["mean_translation_m"],
                      "mean_rotation_deg": m["mean_rotation_deg"],
                      "baseline_m": m.get("baseline_mean_position_median_translation_m"),
                      "within_10cm_10deg": m.get("within_10cm_10deg"),
-                     "frames": m.get("frames"), "source": str(f)})
-    return rows
+                     "frames": m.get("frames"), "source": str(f),
+                     "_path": ds.get("path")})
+    return pair_last(rows)
+
+
+LAST_KEYS = ("median_translation_m", "median_rotation_deg", "epoch")
+
+
+def pair_last(rows: list[dict]) -> list[dict]:
+    """Fold each last.pt row into the best.pt row of the same data, model and split, as
+    last_median_translation_m, last_median_rotation_deg and last_source; a last.pt row with
+    no best.pt beside it stays a row of its own."""
+    def key(r):
+        return r["scene"], r["model"], r["split"], r.get("_path")
+
+    best = {key(r): r for r in rows if r["checkpoint_kind"] != "last"}
+    out = []
+    for r in rows:
+        b = best.get(key(r)) if r["checkpoint_kind"] == "last" else None
+        if b is None:
+            out.append(r)
+            continue
+        b["last_median_translation_m"] = r["median_translation_m"]
+        b["last_median_rotation_deg"] = r["median_rotation_deg"]
+        b["last_source"] = r["source"]
+    for r in out:
+        r.setdefault("last_median_translation_m", None)
+        r.setdefault("last_median_rotation_deg", None)
+        r.setdefault("last_source", None)
+        r.pop("_path", None)
+    return out
 
 
 def _cell(t, r) -> str:
     return "-" if t is None else f"{t:.2f} m, {r:.2f}°"
+
+
+TEST_MARK = "†"
+
+
+def _mark(row: dict | None) -> str:
+    return f" {TEST_MARK}" if row and row.get("model_selection_on_test") else ""
+
+
+def table_notes(rows: list[dict]) -> str:
+    """The lines under a table: which cells were selected on the test split, and how each
+    model's image backbone was initialised."""
+    lines = []
+    if any(r.get("model_selection_on_test") for r in rows):
+        lines.append(f"{TEST_MARK} best.pt selected on the test split (`--val-split test`): "
+                     "its test error is optimistic.")
+    init: dict[str, set] = {}
+    for r in rows:
+        init.setdefault(r["model"], set()).add(str(r.get("pretrained_used", "unknown")))
+    if init:
+        lines.append("Image backbone initialisation: " + "; ".join(
+            f"{LABELS.get(m, m)}: {', '.join(sorted(v))}" for m, v in sorted(init.items())) + ".")
+    return "\n".join(lines) + ("\n" if lines else "")
 
 
 def make_table(rows: list[dict]) -> str:
@@ -89,9 +150,12 @@ def make_table(rows: list[dict]) -> str:
     real = {r["scene"] for r in rows if not r["synthetic"]}
     by = {(r["scene"], r["model"]): r for r in rows}
     with_paper = [m for m in models if m in PAPER and any(s in PAPER[m] for s in real)]
+    with_last = {r["model"] for r in rows if r.get("last_median_translation_m") is not None}
     head = ["scene"]
     for m in models:
         head.append(f"{LABELS.get(m, m)} (ours)")
+        if m in with_last:
+            head.append(f"{LABELS.get(m, m)} (ours, last.pt)")
         if m in with_paper:
             head.append(f"{LABELS.get(m, m)} (paper)")
     head.append("mean-position baseline")
@@ -101,10 +165,17 @@ def make_table(rows: list[dict]) -> str:
         cells = [s + (" (synthetic)" if s not in real else "")]
         for m in models:
             r = by.get((s, m))
-            cells.append(_cell(r and r["median_translation_m"], r and r["median_rotation_deg"]))
+            cells.append(_cell(r and r["median_translation_m"], r and r["median_rotation_deg"])
+                         + _mark(r))
             if r:
                 sums[f"{LABELS.get(m, m)} (ours)"].append((r["median_translation_m"],
                                                            r["median_rotation_deg"]))
+            if m in with_last:
+                lt = r and r.get("last_median_translation_m")
+                cells.append(_cell(lt, r and r.get("last_median_rotation_deg")))
+                if lt is not None:
+                    sums[f"{LABELS.get(m, m)} (ours, last.pt)"].append(
+                        (lt, r["last_median_rotation_deg"]))
             if m in with_paper:
                 p = PAPER[m].get(s) if s in real else None
                 cells.append(_cell(*(p or (None, None))))
@@ -131,7 +202,8 @@ def write_report(paths: list[str | Path], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     md = ("# Median pose errors (translation m, rotation deg) on the test splits\n\n"
           + make_table(rows)
-          + "\nThe mean-position baseline always predicts the mean training position.\n")
+          + "\nThe mean-position baseline always predicts the mean training position.\n"
+          + table_notes(rows))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()

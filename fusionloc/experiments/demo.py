@@ -1,11 +1,14 @@
 """`fusionloc demo`, the main job end to end on a CPU: render the `room` scene with simloc
-(in a subprocess: fusionloc never imports the renderer), train FusionLoc, PointNet-Pose and
-Depth-only PoseNet at a CPU-friendly size, evaluate them on the test sequence and write the
-report with its figures. Resumable: rerunning skips what is finished.
+(in a subprocess: fusionloc never imports the renderer) with Kinect-like depth (kinect_v1,
+the project's default sensor), train FusionLoc, PointNet-Pose and Depth-only PoseNet at a
+CPU-friendly size with best.pt selected on a held-out training sequence, evaluate best.pt and
+last.pt on the test sequence and write the report with its figures. Resumable: rerunning
+skips what is finished.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import subprocess
 import sys
@@ -33,7 +36,8 @@ log = logging.getLogger("fusionloc.experiments.demo")
 class DemoConfig:
     """The main job's size. frames: rendered in all, over `sequences` sequences (the last is
     the test one); each sequence must be long enough to walk the whole tour of the room
-    (about 750 frames at 30 fps), so training frames are an evenly spaced subset."""
+    (about 750 frames at 30 fps), so training frames are an evenly spaced subset. With three
+    training sequences the last one is the validation set (val_split heldout)."""
 
     out: str = "runs/demo"
     frames: int = 3200
@@ -46,6 +50,8 @@ class DemoConfig:
     train_frames: int = 600
     val_frames: int = 200
     models: str = "fusionloc,pointnet_pose,depth_posenet"
+    sensor: str = "kinect_v1"
+    val_split: str = "heldout"
     backbone: str = "resnet18"
     lr: float = 1e-3
     batch_size: int = 32
@@ -58,12 +64,17 @@ class DemoConfig:
 def render_room(cfg: DemoConfig, data: Path) -> None:
     """simloc render in a child process (skipped when the dataset is complete)."""
     if (data / "manifest.json").is_file() and (data / "TestSplit.txt").is_file():
+        sensor = rendered_sensor(data)
+        if sensor != cfg.sensor:
+            raise FusionlocError(
+                f"{data} was rendered with sensor {sensor!r}, not {cfg.sensor!r}; delete it "
+                "or use another --out")
         log.info("%s exists, not rendered again", data)
         return
     cmd = [sys.executable, "-m", "simloc", "render", "--scene", "room",
            "--frames", str(cfg.frames), "--out", str(data),
            "--sequences", str(cfg.sequences), "--test-sequences", "1",
-           "--width", str(cfg.width), "--height", str(cfg.height), "--sensor", "ideal",
+           "--width", str(cfg.width), "--height", str(cfg.height), "--sensor", cfg.sensor,
            "--seed", str(cfg.seed), "--workers", "0"]
     if data.exists():
         cmd.append("--resume")
@@ -73,17 +84,29 @@ def render_room(cfg: DemoConfig, data: Path) -> None:
         raise FusionlocError(f"simloc render failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
 
 
+def rendered_sensor(data: Path) -> str | None:
+    """The sensor model named in a simloc dataset's manifest.json (None if it names none)."""
+    try:
+        m = json.loads((data / "manifest.json").read_text())
+    except (OSError, ValueError) as e:
+        raise FusionlocError(f"{data / 'manifest.json'}: cannot read ({e})") from None
+    sensor = m.get("sensor") if isinstance(m, dict) else None
+    return sensor.get("name") if isinstance(sensor, dict) else sensor
+
+
 def demo_train_config(cfg: DemoConfig) -> TrainConfig:
-    """The CPU-friendly recipe: ResNet18 at 64 px, 512 points through the small PointNet++,
-    Adam 1e-3 (higher than the paper's 1e-4, which is meant for ImageNet-initialised
-    networks trained far longer), random initialisation (nothing to download)."""
+    """The CPU-friendly recipe: ResNet18 at 64 px, 512 points through the small PointNet++
+    with a 512-wide theta, Adam 1e-3 (higher than the paper's 1e-4, which is meant for
+    ImageNet-initialised networks trained far longer), random initialisation (nothing to
+    download)."""
     return TrainConfig(
+        val_split=cfg.val_split,
         epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr, weight_decay=5e-4,
         max_train_frames=cfg.train_frames, max_val_frames=cfg.val_frames,
         val_every=max(1, cfg.epochs // 6), device=cfg.device, workers=cfg.workers,
         seed=cfg.seed, progress=cfg.progress,
         model_config=ModelConfig(backbone=cfg.backbone, pretrained="none", feat_dim=512,
-                                 fusion_dim=512, point=PointNetConfig.small()),
+                                 fusion_dim=512, point=PointNetConfig.small(), theta_dim=512),
         data_config=DataConfig(image=ImageConfig.for_size(cfg.image_size),
                                sampling=SamplingConfig(num_points=cfg.points), cache=True),
     )

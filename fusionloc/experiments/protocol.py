@@ -1,6 +1,7 @@
 """`fusionloc protocol`: the paper's per-scene protocol. For every scene under a root (the
 real 7-Scenes, or `simloc render --scene sim7` output) and every model: train on the
-scene's training split, evaluate best.pt on its test split, then write the Table II report.
+scene's training split (best.pt selected on held-out training frames by default), evaluate
+best.pt and last.pt on its test split, then write the Table II report with both.
 Resumable per (scene, model): finished pairs are skipped, interrupted ones resumed.
 """
 
@@ -21,7 +22,8 @@ def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: st
     base: the training options shared by all runs (data, model and out are set per run);
     its max_val_frames limits validation during training only, evaluation uses every test
     frame.
-    Layout: OUT/<scene>/<model>/{last.pt, best.pt, metrics.csv, eval_test/...}, OUT/report.md.
+    Layout: OUT/<scene>/<model>/{last.pt, best.pt, metrics.csv, eval_test/..., eval_test_last/...},
+    OUT/report.md.
     """
     out = Path(out)
     scenes = find_scenes(root)
@@ -30,5 +32,5 @@ def run_protocol(root: str | Path, models: list[str], base: TrainConfig, out: st
         for model in models:
             run = out / scene.name / model
             train_and_evaluate(scene, model, base, run, eval_workers)
-            evals.append(run / "eval_test")
+            evals += [run / "eval_test", run / "eval_test_last"]
     return write_report(evals, out)

@@ -1,6 +1,7 @@
-"""One resumable (dataset, model) cell: train into a run folder, evaluate best.pt on the test
-split. Shared by `fusionloc protocol` and `fusionloc study`: a finished cell (its
-eval_test/metrics.json exists) is skipped, an interrupted one resumes from last.pt."""
+"""One resumable (dataset, model) cell: train into a run folder, evaluate last.pt (into
+eval_test_last) and best.pt (into eval_test) on the test split. Shared by `fusionloc protocol`
+and `fusionloc study`: a finished cell (its eval_test/metrics.json exists) is skipped, an
+interrupted one resumes from last.pt."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from fusionloc.evaluation.evaluate import EvalConfig, evaluate
 from fusionloc.evaluation.report import read_metrics
 from fusionloc.models import MODELS
 from fusionloc.models.checkpoint import CheckpointError, load_checkpoint
+from fusionloc.training.runlog import existing_run_files
 from fusionloc.training.train import TrainConfig, train
 
 log = logging.getLogger("fusionloc.experiments.runs")
@@ -29,8 +31,9 @@ def check_models(models: list[str], flag: str = "--models") -> None:
 
 
 def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str | Path,
-                       eval_workers: int | None = None) -> dict:
-    """Train `model` on `data` into `run` (resuming), evaluate best.pt on every test frame; returns metrics.
+                       eval_workers: int | None = None, eval_last: bool = True) -> dict:
+    """Train `model` on `data` into `run` (resuming), evaluate best.pt (and with eval_last
+    last.pt, into eval_test_last) on every test frame; returns best.pt's metrics.
 
     base.max_val_frames limits validation during training only.
     """
@@ -51,7 +54,13 @@ def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str
             cfg.resume = True
             train(cfg)
     else:
+        # a run that stopped before its first checkpoint left nothing to lose
+        cfg.force = set(existing_run_files(run)) <= {"config.json", "metrics.csv", "tensorboard"}
         train(cfg)
+    workers = base.workers if eval_workers is None else eval_workers
+    if eval_last:
+        evaluate(EvalConfig(data=str(data), checkpoint=str(run / "last.pt"), split="test",
+                            out=str(run / "eval_test_last"), device=base.device, workers=workers,
+                            progress=base.progress))
     return evaluate(EvalConfig(data=str(data), checkpoint=str(run / "best.pt"), split="test", out=str(ev),
-                               device=base.device, workers=base.workers if eval_workers is None else eval_workers,
-                               progress=base.progress))
+                               device=base.device, workers=workers, progress=base.progress))

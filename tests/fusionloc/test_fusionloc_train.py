@@ -17,6 +17,7 @@ from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import write_box_dataset
 from fusionloc.evaluation.report import make_table
 from fusionloc.models.checkpoint import load_checkpoint
+from fusionloc.training.splits import validation_split
 
 TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
         "32", "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size",
@@ -53,10 +54,12 @@ def test_train_outputs(run, scene):
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["model"] == "fusionloc" and cfg["model_config"]["backbone"] == "resnet18"
     assert (cfg["epochs"], cfg["batch_size"], cfg["lr"], cfg["seed"]) == (2, 8, 1e-3, 0)
-    assert cfg["data"] == str(scene) and (cfg["train_frames"], cfg["val_frames"]) == (24, 12)
+    reader = SevenScenesReader(scene, "train")
+    train_idx, val_idx, _ = validation_split(reader, "heldout", 0.1, None, None)
+    assert cfg["data"] == str(scene) and (cfg["train_frames"], cfg["val_frames"]) == (len(train_idx), len(val_idx))
     assert cfg["data_config"]["sampling"]["num_points"] == 128
     assert cfg["data_config"]["image"]["crop"] == 32 and cfg["model_config"]["point"]["sa"][0][0] == 128
-    train_t = SevenScenesReader(scene, "train").poses[:, :3, 3]
+    train_t = reader.poses[train_idx, :3, 3]
     np.testing.assert_allclose(cfg["normalization"]["mean"], train_t.mean(0), atol=1e-9)
     # metrics.csv: one row per epoch, finite losses, the asked learning rate, validation errors
     rows = list(csv.DictReader(open(run / "metrics.csv")))
@@ -68,7 +71,7 @@ def test_train_outputs(run, scene):
     best = json.loads((run / "best.json").read_text())
     row = rows[best["epoch"] - 1]
     assert best["median_translation_m"] == pytest.approx(float(row["val_median_translation_m"]))
-    assert best["frames"] == 12
+    assert best["frames"] == len(val_idx)
     # last.pt: the last epoch, the configuration above, the same normalisation, loadable weights
     ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
     assert ck["epoch"] == 1 and ck["model_config"]["feat_dim"] == 32
@@ -82,6 +85,8 @@ def test_train_outputs(run, scene):
 
     assert all(torch.isfinite(v).all() for v in model_from_checkpoint(ck).state_dict().values()
                if v.is_floating_point())
+    assert cfg["val_split"] == "heldout" and cfg["model_selection_on_test"] is False
+    assert cfg["validation"]["method"] == "blocks" and cfg["pretrained_used"] == "random"
 
 
 def test_resume_continues_with_optimiser_state(run, scene, tmp_path):
@@ -155,17 +160,22 @@ def test_init_fine_tunes_and_stores_new_normalization(run, tmp_path):
                  *TINY[:4], *TINY[8:]]) == 0
     ck = load_checkpoint(out / "last.pt")
     assert ck["model_config"]["feat_dim"] == 32  # the architecture of the initial checkpoint
-    t = SevenScenesReader(other, "train").poses[:, :3, 3]
-    np.testing.assert_allclose(ck["normalization"]["mean"], t.mean(0), atol=1e-9)
+    reader = SevenScenesReader(other, "train")
+    train_idx, _, _ = validation_split(reader, "heldout", 0.1, None, None)
+    np.testing.assert_allclose(ck["normalization"]["mean"], reader.poses[train_idx, :3, 3].mean(0),
+                               atol=1e-9)
 
 
 def test_heldout_validation(scene, tmp_path):
+    """Two training sequences of 12: the last 3 of each validate, the 3 before them are a gap."""
     out = tmp_path / "ho"
     assert main(["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs", "1",
                  "--val-split", "heldout", "--val-fraction", "0.25", "--out", str(out),
                  *TINY]) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert (cfg["train_frames"], cfg["val_frames"]) == (18, 6)
+    assert (cfg["train_frames"], cfg["val_frames"]) == (12, 6)
+    assert cfg["validation"]["method"] == "blocks"
+    assert cfg["validation"]["gap_frames"] == {"1": 3, "2": 3}
 
 
 def test_protocol_runs_each_pair_once(tmp_path, capsys):
@@ -177,10 +187,35 @@ def test_protocol_runs_each_pair_once(tmp_path, capsys):
     assert main(args) == 0
     md = (tmp_path / "proto" / "report.md").read_text()
     assert "| s1 " in md and "| s2 " in md and "**average**" in md
+    # best.pt and last.pt side by side, selected on held-out frames, the initialisation said
+    assert "PointNet-Pose (ours) | PointNet-Pose (ours, last.pt) |" in md
+    assert "†" not in md and "Image backbone initialisation: PointNet-Pose: n/a." in md
+    last = json.loads((tmp_path / "proto" / "s1" / "pointnet_pose" / "eval_test_last"
+                       / "metrics.json").read_text())
+    rows = json.loads((tmp_path / "proto" / "report.json").read_text())
+    s1 = next(r for r in rows if r["scene"] == "s1")
+    assert s1["last_median_translation_m"] == last["median_translation_m"]
+    assert last["checkpoint_kind"] == "last" and s1["checkpoint_kind"] == "best"
     m1 = (tmp_path / "proto" / "s1" / "pointnet_pose" / "eval_test" / "metrics.json").stat()
     assert main(args) == 0  # resumable: finished pairs are skipped
     m2 = (tmp_path / "proto" / "s1" / "pointnet_pose" / "eval_test" / "metrics.json").stat()
     assert m1.st_mtime_ns == m2.st_mtime_ns
+
+
+def test_selection_on_the_test_split_is_marked(scene, tmp_path, capsys):
+    out = tmp_path / "ontest"
+    assert main(["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs", "1",
+                 "--val-split", "test", "--out", str(out), *TINY]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["model_selection_on_test"] is True and cfg["validation"]["method"] == "test"
+    assert main(["eval", "--data", str(scene), "--checkpoint", str(out / "best.pt"),
+                 "--workers", "0", "--no-progress"]) == 0
+    m = json.loads((out / "eval_test" / "metrics.json").read_text())
+    assert m["model_selection_on_test"] is True and m["val_split"] == "test"
+    capsys.readouterr()
+    assert main(["report", str(out / "eval_test")]) == 0
+    md = capsys.readouterr().out
+    assert "° †" in md and "† best.pt selected on the test split" in md
 
 
 def _err(capsys, argv) -> str:
