@@ -150,7 +150,7 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {a.batch}")
     configs = [("cpu-friendly: resnet18, 64 px, 512 points, small PointNet++", 64, 512,
                 ModelConfig(backbone="resnet18", pretrained="none", feat_dim=512, fusion_dim=512,
-                            point=PointNetConfig.small()))]
+                            theta_dim=512, point=PointNetConfig.small()))]
     if not a.quick:
         configs.insert(0, ("paper: resnet34, 224 px, 1024 points, SSG PointNet++", 224, 1024,
                            ModelConfig(pretrained="none")))

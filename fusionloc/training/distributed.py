@@ -10,6 +10,7 @@ a sharded validation or a checkpoint write takes.
 
 from __future__ import annotations
 
+import logging
 import os
 from datetime import timedelta
 
@@ -19,6 +20,7 @@ import torch.distributed as dist
 
 from fusionloc.errors import FusionlocError
 
+log = logging.getLogger("fusionloc.training.distributed")
 DEFAULT_TIMEOUT_S = 7200.0
 
 
@@ -26,6 +28,12 @@ def dist_info() -> tuple[int, int, int]:
     """(rank, world_size, local_rank) from torchrun's environment."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     return int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0"))
+
+
+def launched() -> bool:
+    """Started by torchrun (or another launcher that sets its variables), even with one
+    process: the process group and DDP are then used, so `--nproc_per_node 1` runs NCCL."""
+    return all(k in os.environ for k in ("RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT"))
 
 
 def group_timeout() -> timedelta:
@@ -41,7 +49,10 @@ def group_timeout() -> timedelta:
 
 def init_group(device: torch.device) -> None:
     """The process group for torchrun's environment: NCCL on CUDA, gloo otherwise."""
-    dist.init_process_group("nccl" if device.type == "cuda" else "gloo", timeout=group_timeout())
+    backend = "nccl" if device.type == "cuda" else "gloo"
+    dist.init_process_group(backend, timeout=group_timeout())
+    if dist.get_rank() == 0:
+        log.info("process group: %s, world size %d", backend, dist.get_world_size())
 
 
 def active() -> bool:

@@ -196,7 +196,7 @@ class Trainer:
         self.model = model.to(self.device)
         self.crit = MapNetLoss(cfg.beta0, cfg.gamma0).to(self.device)
         self.module: nn.Module = LossModule(self.model, self.crit)
-        if self.world > 1:
+        if dist.is_initialized():
             self.module = nn.parallel.DistributedDataParallel(
                 self.module, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         inputs = model.inputs
@@ -234,7 +234,7 @@ class Trainer:
         carried by each key so that persistent workers draw fresh crops and points."""
         cfg = self.cfg
         g = torch.Generator().manual_seed(cfg.seed)
-        if self.world > 1:
+        if dist.is_initialized():
             base = DistributedSampler(self.train_ds, num_replicas=self.world, rank=self.rank,
                                       shuffle=True, seed=cfg.seed, drop_last=False)
         else:
@@ -393,7 +393,8 @@ def train(cfg: TrainConfig) -> dict:
     """Train as configured; returns the best validation metrics. Resumable (cfg.resume)."""
     rank, world, local_rank = distributed.dist_info()
     device = resolve_device(cfg.device)
-    if world > 1:
+    launched = distributed.launched() and not dist.is_initialized()
+    if launched:
         if device.type == "cuda":
             device = torch.device("cuda", local_rank)
             torch.cuda.set_device(device)
@@ -401,5 +402,5 @@ def train(cfg: TrainConfig) -> dict:
     try:
         return Trainer(cfg, device, rank, world).build().run()
     finally:
-        if world > 1 and dist.is_initialized():
+        if launched and dist.is_initialized():
             dist.destroy_process_group()

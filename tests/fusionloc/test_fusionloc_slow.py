@@ -73,5 +73,21 @@ def test_torchrun_two_cpu_processes(tmp_path):
 
     ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
     assert not any(k.startswith("module.") for k in ck["state_dict"])  # plain, not DDP-wrapped
-    # 32 training frames, 2 processes x batch 4 -> 4 steps per epoch per process
-    assert ck["optimizer"]["state"][0]["step"].item() == 8
+    # 24 training frames (2 sequences of 16 less their held-out blocks and gaps), 2 processes
+    # x batch 4 -> 12 per process, 3 steps per epoch per process
+    assert cfg["train_frames"] == 24
+    assert ck["optimizer"]["state"][0]["step"].item() == 6
+
+
+@pytest.mark.slow
+def test_gpu_script_runs_on_the_cpu():
+    """benchmarks/gpu.py without CUDA: its checks at a tiny size on the CPU, one table, and
+    the loss-falls / eval-equals-predict / torchrun checks pass."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "CUDA_VISIBLE_DEVICES": ""}
+    p = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gpu.py"), "--device", "cpu"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600, env=env)
+    assert p.returncode == 0, p.stderr[-3000:]
+    table = [line for line in p.stdout.splitlines() if line.startswith("| ")]
+    assert table[0] == "| check | setting | result | status |"
+    assert sum("PASS" in line for line in table) == 3 and "FAIL" not in p.stdout
+    assert "CUDA parts (AMP with GradScaler, NCCL, GPU figures) are SKIPPED" in p.stdout
