@@ -276,7 +276,7 @@ def add_study_parser(sub, formatter_class) -> None:
     s.add_argument("--seeds", type=numeric(int, 1), default=1,
                    help="training seeds per cell (mean and spread reported)")
     s.add_argument("--out", default="runs/study")
-    s.add_argument("--degrade-workers", type=numeric(int, 1), default=2,
+    s.add_argument("--degrade-workers", type=numeric(int, 0), default=2,
                    help="processes making each condition's dataset")
     add_train_options(s, per_run=False)
     s.set_defaults(_run=cmd_study)
