@@ -201,7 +201,8 @@ def cmd_eval(a) -> int:
                             max_frames=a.max_frames, progress=not a.no_progress))
     keys = ["frames", "median_translation_m", "median_rotation_deg", "mean_translation_m",
             "mean_rotation_deg", "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg",
-            "baseline_mean_position_median_translation_m"]
+            "baseline_mean_position_median_translation_m", "checkpoint_kind",
+            "model_selection_on_test", "pretrained_used"]
     print(json.dumps({k: m[k] for k in keys}, indent=2))
     return 0
 
