@@ -49,7 +49,7 @@ def run(scene, tmp_path_factory):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs",
-                     str(EPOCHS), "--out", str(out), *TINY]) == 0
+                     str(EPOCHS), "--out", str(out), "--val-split", "test", *TINY]) == 0
         assert main(["eval", "--data", str(scene), "--checkpoint", str(out / "best.pt"),
                      "--out", str(out / "eval_test"), "--workers", "0", "--no-progress"]) == 0
     return out
