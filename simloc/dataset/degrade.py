@@ -13,17 +13,17 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 import simloc
+from simloc.dataset.runner import open_output, plan_chunks, run_chunks
 from simloc.errors import SimlocError
 from simloc.format import (
     atomic_write_bytes,
-    atomic_write_json,
     frame_stem,
     read_camera_json,
     read_depth_png,
@@ -32,6 +32,8 @@ from simloc.format import (
     write_camera_json,
     write_depth_png,
 )
+from simloc.format.atomic import temporary_path
+from simloc.format.manifest import read_manifest
 from simloc.sensors.base import FrameContext, frame_rng, get_sensor
 from simloc.sensors.kinect_v1 import DEGRADE_STREAM
 
@@ -60,7 +62,7 @@ def link_or_copy(src: Path, dst: Path) -> None:
         return
     except OSError:
         pass
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent)
+    fd, tmp = temporary_path(dst)  # the mode of an ordinary new file, not mkstemp's 0600
     os.close(fd)
     try:
         shutil.copyfile(src, tmp)
@@ -137,20 +139,6 @@ def degrade_frames(task: tuple[int, int, int]) -> int:
 
 # ---------------------------------------------------------------- parent side
 
-def read_manifest(root: Path) -> dict:
-    path = root / "manifest.json"
-    try:
-        m = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SimlocError(f"{path}: not found; --in must be a dataset written by simloc render") from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise SimlocError(f"{path}: cannot parse ({e})") from None
-    for key in ("seed", "sequences", "frames_per_sequence"):
-        if key not in m:
-            raise SimlocError(f"{path}: missing key {key!r}")
-    return m
-
-
 def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name: str,
                     sensor_params: dict, workers: int = 2, chunk: int = 25,
                     progress: bool = True) -> dict:
@@ -164,7 +152,7 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         raise SimlocError(f"--in {src}: not a folder")
     if dst.resolve() == src.resolve():
         raise SimlocError("--out must differ from --in (degrade never overwrites its input)")
-    manifest = read_manifest(src)
+    manifest = read_manifest(src, what="--in must be a dataset written by simloc render")
     if not manifest.get("complete", True):
         raise SimlocError(f"{src}/manifest.json says the dataset is incomplete; finish rendering first")
     sensor = get_sensor(sensor_name, **sensor_params)  # validates name and parameters
@@ -190,67 +178,33 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         complete=False,
     )
     out_manifest = json.loads(json.dumps(out_manifest))  # the form it has when read back
-    if dst.exists():
-        if not dst.is_dir():
-            raise SimlocError(f"--out {dst}: exists and is not a folder")
-        old = dst / "manifest.json"
-        if old.is_file():
-            prev = json.loads(old.read_text(encoding="utf-8"))
-            same = (prev.get("degraded_from") == origin and prev.get("sensor") == out_manifest["sensor"]
-                    and prev.get("seed") == manifest["seed"])
+    def check(out: Path, old: dict | None, empty: bool) -> None:
+        if old is not None:
+            same = (old.get("degraded_from") == origin and old.get("sensor") == out_manifest["sensor"]
+                    and old.get("seed") == manifest["seed"])
             if not same:
-                raise SimlocError(
-                    f"--out {dst}: holds a different dataset (other input or sensor parameters); "
-                    "choose an empty folder"
-                )
-        elif any(dst.iterdir()):
-            raise SimlocError(f"--out {dst}: not empty and not a degraded dataset; choose an empty folder")
-    dst.mkdir(parents=True, exist_ok=True)
-    for s in seqs:
-        (dst / sequence_dir_name(s)).mkdir(exist_ok=True)
-    atomic_write_json(dst / "manifest.json", out_manifest)
-    write_camera_json(dst / "camera.json", rig)
-    for name in ("TrainSplit.txt", "TestSplit.txt"):
-        if (src / name).is_file():
-            atomic_write_bytes(dst / name, (src / name).read_bytes())
+                raise SimlocError(f"--out {out}: holds a different dataset (other input or sensor parameters); "
+                                  "choose an empty folder")
+        elif not empty:
+            raise SimlocError(f"--out {out}: not empty and not a degraded dataset; choose an empty folder")
 
-    tasks = []
-    for s in seqs:
-        n = frames[s]
-        ddir = dst / sequence_dir_name(s)
-        for a in range(0, n, chunk):
-            b = min(n, a + chunk)
-            if not all((ddir / f"{frame_stem(i)}.pose.txt").is_file() for i in range(a, b)):
-                tasks.append((s, a, b))
-    total = sum(frames[s] for s in seqs)
-    job = DegradeJob(src, dst, sensor_name, sensor.params(), int(manifest["seed"]),
-                     rig.depth.matrix(), float(manifest.get("fps", 30.0)))
-    todo = sum(b - a for _, a, b in tasks)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=total - todo, unit="frame", desc="degrade")
-    try:
-        if workers <= 1 or len(tasks) <= 1:
-            _init_worker(job)
-            for t in tasks:
-                degrade_frames(t)
-                if bar is not None:
-                    bar.update(t[2] - t[1])
-        else:
-            import multiprocessing as mp
-
-            # not "fork": a parent that has used OpenCV's thread pool would hand its children a
-            # dead pool (they hang on their first cv2 call); spawn, as simloc render does
-            ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker, initargs=(job,)) as pool:
-                for (_, a, b), _n in zip(tasks, pool.imap(degrade_frames, tasks)):
-                    if bar is not None:
-                        bar.update(b - a)
-    finally:
-        if bar is not None:
+    if dst.exists() and not dst.is_dir():
+        raise SimlocError(f"--out {dst}: exists and is not a folder")
+    with open_output(dst, "simloc degrade", check) as folder:
+        folder.begin(out_manifest, seqs)
+        write_camera_json(dst / "camera.json", rig)
+        for name in ("TrainSplit.txt", "TestSplit.txt"):
+            if (src / name).is_file():
+                atomic_write_bytes(dst / name, (src / name).read_bytes())
+        tasks, _ = plan_chunks({s: frames[s] for s in seqs}, chunk,
+                               lambda s, i: (dst / sequence_dir_name(s) / f"{frame_stem(i)}.pose.txt").is_file())
+        total = sum(frames[s] for s in seqs)
+        job = DegradeJob(src, dst, sensor_name, sensor.params(), int(manifest["seed"]),
+                         rig.depth.matrix(), float(manifest.get("fps", 30.0)))
+        todo = sum(b - a for _, a, b in tasks)
+        bar = tqdm(total=total, initial=total - todo, unit="frame", desc="degrade", disable=not progress)
+        try:
+            run_chunks(degrade_frames, tasks, lambda t: t[2] - t[1], workers, _init_worker, (job,), bar=bar)
+        finally:
             bar.close()
-    out_manifest["complete"] = True
-    atomic_write_json(dst / "manifest.json", out_manifest)
-    return out_manifest
+        return folder.finish()

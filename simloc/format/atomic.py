@@ -1,5 +1,10 @@
 """Atomic file writes: data goes to a temporary name in the same folder, then `os.replace`,
-so a file either does not exist or is complete."""
+so a file either does not exist or is complete.
+
+The files get the mode an ordinary `open()` would give them under the process's umask (0644
+with the usual umask 022), not the 0600 of `tempfile.mkstemp`. A failed write (a full disk)
+raises an OSError that names the file.
+"""
 
 from __future__ import annotations
 
@@ -8,20 +13,52 @@ import os
 import tempfile
 from pathlib import Path
 
+_UMASK: int | None = None
+
+
+def _umask() -> int:
+    """The process umask, read once (from /proc where there is one, so as not to change it)."""
+    global _UMASK
+    if _UMASK is None:
+        try:
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith("Umask:"):
+                    _UMASK = int(line.split()[1], 8)
+        except (OSError, ValueError):
+            pass
+        if _UMASK is None:
+            _UMASK = os.umask(0o022)
+            os.umask(_UMASK)
+    return _UMASK
+
+
+def file_mode() -> int:
+    """Permission bits of a new file as `open(path, "w")` would create it."""
+    return 0o666 & ~_umask()
+
+
+def temporary_path(path: Path) -> tuple[int, str]:
+    """(fd, name) of a new temporary file beside `path`, with the mode of an ordinary new file."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, file_mode())
+    return fd, tmp
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write `data` to `path` so that `path` either does not exist or is complete."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = temporary_path(path)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except FileNotFoundError:
             pass
+        if isinstance(e, OSError) and not e.filename and e.errno:
+            raise OSError(e.errno, f"{e.strerror or e} while writing", str(path)) from None
         raise
 
 

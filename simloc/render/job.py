@@ -7,11 +7,12 @@ files all exist. Render workers never import torch.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
 import json
-import multiprocessing as mp
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -21,16 +22,17 @@ import numpy as np
 from tqdm import tqdm
 
 import simloc
-from simloc.dataset.writer import clear_dataset, frame_complete, is_empty_dir, write_frame
+from simloc.dataset.runner import clear_listed, open_output, plan_chunks, run_chunks
+from simloc.dataset.writer import frame_complete, write_frame
 from simloc.errors import SimlocError
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
-    atomic_write_json,
-    sequence_dir_name,
     write_camera_json,
     write_split,
 )
+from simloc.format.lock import acquire
+from simloc.format.manifest import read_manifest
 from simloc.geometry import invert_rigid
 from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
 from simloc.render.trajectory_io import load_replay, replay_plans
@@ -40,6 +42,8 @@ from simloc.sensors import get_sensor
 from simloc.sensors.base import FrameContext, frame_rng
 
 CHUNK = 20  # frames per work unit
+MAX_FRAMES = 10_000_000  # per run; far beyond any dataset of this kind (7-Scenes has 43,000 frames)
+MIN_BYTES_PER_PIXEL = 0.5  # lower bound of a frame's PNG files per pixel, for the free-space check
 RIGS = ("registered", "7scenes")
 
 
@@ -122,6 +126,11 @@ def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, 
     )
 
 
+def _close_worker() -> None:
+    _W["renderer"].close()
+    _W.clear()
+
+
 def _render_view(T_world_cam: np.ndarray, K: np.ndarray):
     """Render another view in this worker: (rgb, ideal depth)."""
     rgb, depth, _ = _W["renderer"].render(T_world_cam, K)
@@ -177,21 +186,21 @@ def _identity(cfg: RenderConfig, spec, plans, rig, sensor) -> dict:
     }
 
 
-def prepare_output(out: Path, cfg: RenderConfig, identity: dict) -> None:
-    if out.exists() and not out.is_dir():
-        raise SimlocError(f"output {out} exists and is not a folder")
-    if not is_empty_dir(out):
-        if cfg.force:
-            clear_dataset(out)
-        elif cfg.resume:
-            mpath = out / "manifest.json"
-            if not mpath.is_file():
+def _output_check(cfg: RenderConfig, identity: dict):
+    """Accept, clear (--force) or refuse what the output folder holds (see open_output)."""
+    shards = cfg.shard[1] > 1
+
+    def check(out: Path, old: dict | None, empty: bool) -> None:
+        if empty:
+            return
+        sibling = shards and old is not None and not _identity_diff(old, identity)
+        if cfg.force and not sibling:
+            clear_listed(out, "simloc render --force")
+            return
+        if cfg.resume or sibling:
+            if old is None:
                 raise SimlocError(f"--resume: {out} has no manifest.json, so it was not made by simloc render")
-            try:
-                old = json.loads(mpath.read_text())
-            except (OSError, json.JSONDecodeError) as e:
-                raise SimlocError(f"--resume: cannot read {mpath} ({e})") from None
-            diff = [k for k in identity if old.get(k) != identity[k]]
+            diff = _identity_diff(old, identity)
             if diff:
                 raise SimlocError(
                     f"--resume: {out} was rendered with different settings ({', '.join(diff)}); "
@@ -199,16 +208,43 @@ def prepare_output(out: Path, cfg: RenderConfig, identity: dict) -> None:
                 )
             for tmp in out.glob("seq-*/.*.tmp"):  # leftovers of writes a kill interrupted
                 tmp.unlink()
-        else:
-            raise SimlocError(f"output folder {out} exists and is not empty; use --resume to continue it "
-                              f"or --force to replace it")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".simloc-write-test.tmp"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        raise SimlocError(f"output folder {out} is not writable ({e.strerror or e})") from None
+            return
+        raise SimlocError(f"output folder {out} exists and is not empty; use --resume to continue it "
+                          f"or --force to replace it")
+    return check
+
+
+def _manifest_lock(out: Path, shards: int):
+    """Shards of one job update one manifest in turn; a lone job needs no more than its folder lock."""
+    if shards == 1:
+        return contextlib.nullcontext()
+    return acquire(out, "simloc render", name=".simloc.manifest.lock", wait=True)
+
+
+def _identity_diff(old: dict, identity: dict) -> list[str]:
+    return [k for k in identity if old.get(k) != identity[k]]
+
+
+def check_request(cfg: RenderConfig, plans: list[SequencePlan], out: Path) -> None:
+    """Refuse, before anything expensive, a request that cannot be written: an output path that is
+    a file, or more frames than the free disk space holds (at a lower bound of the compressed size)."""
+    if out.exists() and not out.is_dir():
+        raise SimlocError(f"--out {out}: exists and is not a folder")
+    base = out
+    while not base.exists():
+        if base.parent == base:
+            break
+        base = base.parent
+    if not base.is_dir():
+        raise SimlocError(f"--out {out}: {base} is not a folder")
+    frames = sum(p.frames for p in plans)
+    if frames > MAX_FRAMES:
+        raise SimlocError(f"--frames {frames}: at most {MAX_FRAMES} frames per run")
+    need = frames * cfg.width * cfg.height * MIN_BYTES_PER_PIXEL
+    free = shutil.disk_usage(base).free
+    if need > free:
+        raise SimlocError(f"--frames {frames} at {cfg.width}x{cfg.height} needs at least {need / 2**30:.1f} GiB "
+                          f"and {base} has {free / 2**30:.1f} GiB free; render fewer or smaller frames")
 
 
 def render_dataset(cfg: RenderConfig) -> dict:
@@ -243,28 +279,29 @@ def render_dataset(cfg: RenderConfig) -> dict:
             identity["trajectory_alignment"] = np.round(replay.alignment, 12).tolist()
     if cfg.mesh_options:
         identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
-    prepare_output(out, cfg, identity)
-
-    built = build_scene(spec)
+    check_request(cfg, plans, out)
     mine = [p for p in plans if (p.seq - 1) % n == i - 1]
+    with open_output(out, "simloc render", _output_check(cfg, identity), shared=n > 1) as job:
+        return _render_into(job, cfg, spec, plans, mine, identity, rig, replay, n_seq)
+
+
+def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, replay, n_seq) -> dict:
+    out = job.out
+    i, n = cfg.shard
+    built = build_scene(spec)
     motion = MotionConfig(fps=cfg.fps)
-    tasks = []
-    skipped = 0
+    poses = {}
     for p in mine:
         if replay is not None:
-            T_all = replay.sequences[p.seq].T_world_cam
+            poses[p.seq] = replay.sequences[p.seq].T_world_cam
         else:
-            T_all = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
-        (out / sequence_dir_name(p.seq)).mkdir(exist_ok=True)
-        for s in range(0, p.frames, CHUNK):
-            e = min(p.frames, s + CHUNK)
-            todo = [k for k in range(s, e) if not frame_complete(out, p.seq, k)]
-            skipped += (e - s) - len(todo)
-            if not todo:
-                continue
-            a = todo[0]
-            prev = T_all[a - 1] if a > 0 else T_all[a]
-            tasks.append((p.seq, a, T_all[a:e], prev))
+            poses[p.seq] = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
+    chunks, skipped = plan_chunks({p.seq: p.frames for p in mine}, CHUNK,
+                                  lambda seq, k: frame_complete(out, seq, k))
+    tasks = []
+    for seq, a, e in chunks:
+        T_all = poses[seq]
+        tasks.append((seq, a, T_all[a:e], T_all[a - 1] if a > 0 else T_all[a]))
 
     manifest = {
         "format": "7scenes",
@@ -273,51 +310,40 @@ def render_dataset(cfg: RenderConfig) -> dict:
         "scene_source": str(spec.source),
         "frames_total": sum(p.frames for p in plans),
         "shard": f"{i}/{n}" if n > 1 else None,
-        "rendered_sequences": [p.seq for p in mine],
+        "rendered_sequences": [p.seq for p in plans] if n == 1 else [],
         "files": {"color": "RGB PNG", "depth": "uint16 PNG, mm, 65535 = invalid",
                   "depth.ideal": "uint16 PNG, mm, noise-free, 65535 = nothing hit",
                   "material": "uint8 PNG, bit 1 = IR-absorbing, bit 2 = specular",
                   "pose": "4x4 camera-to-world (OpenCV camera), depth camera"},
         "command": "simloc " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("simloc") else None,
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "complete": False,
     }
-    atomic_write_json(out / "manifest.json", manifest)
-    write_split(out / "TrainSplit.txt", identity["train_sequences"])
-    write_split(out / "TestSplit.txt", identity["test_sequences"])
-    write_camera_json(out / "camera.json", rig)
+    with _manifest_lock(out, n):
+        if n > 1 and (out / "manifest.json").is_file():  # a sibling shard's: keep what it finished
+            manifest["rendered_sequences"] = read_manifest(out).get("rendered_sequences", [])
+        job.begin(manifest, [p.seq for p in mine])
+        write_split(out / "TrainSplit.txt", identity["train_sequences"])
+        write_split(out / "TestSplit.txt", identity["test_sequences"])
+        write_camera_json(out / "camera.json", rig)
 
     total = sum(len(t[2]) for t in tasks)
-    workers = cfg.workers or os.cpu_count() or 1
-    workers = max(1, min(workers, len(tasks) or 1))
     initargs = (built.geometry, cfg.width, cfg.height, cfg.gl, cfg.sensor, cfg.sensor_params, cfg.seed,
                 rig.to_json(), str(out), cfg.fps)
     t0 = time.perf_counter()
     bar = tqdm(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0,
                dynamic_ncols=True)
-    if total:
-        if workers == 1:
-            _worker_init(*initargs)
-            try:
-                for t in tasks:
-                    bar.update(_render_chunk(t))
-            finally:
-                _W["renderer"].close()
-                _W.clear()
-        else:
-            ctx = mp.get_context("spawn")
-            env_backup = os.environ.get("LP_NUM_THREADS")
-            os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread per worker process
-            try:
-                with ctx.Pool(workers, initializer=_worker_init, initargs=initargs) as pool:
-                    for k in pool.imap_unordered(_render_chunk, tasks):
-                        bar.update(k)
-            finally:
-                if env_backup is None:
-                    os.environ.pop("LP_NUM_THREADS", None)
-    bar.close()
+    try:
+        workers = run_chunks(_render_chunk, tasks, lambda t: len(t[2]), cfg.workers or os.cpu_count() or 1,
+                             _worker_init, initargs, bar=bar, close=_close_worker,
+                             env={"LP_NUM_THREADS": "1"})  # one llvmpipe thread per worker process
+    finally:
+        bar.close()
     seconds = time.perf_counter() - t0
-    manifest["complete"] = True
-    atomic_write_json(out / "manifest.json", manifest)
+    with _manifest_lock(out, n):
+        if n > 1:
+            done = set(read_manifest(out).get("rendered_sequences", [])) | {p.seq for p in mine}
+            job.finish(rendered_sequences=sorted(done), complete=done >= {p.seq for p in plans})
+        else:
+            job.finish()
     return {"out": str(out), "rendered": total, "skipped": skipped, "seconds": seconds,
             "fps": total / seconds if seconds > 0 and total else 0.0, "workers": workers}
