@@ -28,8 +28,15 @@ def _command_modules():
     return sorted(mods, key=lambda m: getattr(m, "ORDER", 100))
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line that names the flag (`simloc render: error: argument --frames: ...`)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="simloc",
         description="Render synthetic RGB-D relocalisation datasets in the 7-Scenes layout.",
     )
@@ -62,8 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     except (SimlocError, OSError) as e:
         if os.environ.get("SIMLOC_DEBUG"):
             raise
-        print(f"simloc {args.command}: error: {e}", file=sys.stderr)
+        print(f"simloc {args.command}: error: {_message(e)}", file=sys.stderr)
         return 2
+
+
+def _message(e: BaseException) -> str:
+    """One line: an OSError as 'PATH: what went wrong', so a full disk names the file."""
+    if isinstance(e, OSError) and not isinstance(e, SimlocError) and e.strerror:
+        where = f"{e.filename}: " if e.filename else ""
+        return f"{where}{e.strerror}" + (f" (-> {e.filename2})" if e.filename2 else "")
+    return " ".join(str(e).split("\n")) if "\n" in str(e) else str(e)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from simloc.commands._options import check_sensor_params, integer, number
+
 NAME = "degrade"
 HELP = "apply a sensor model to a dataset's ideal depth and write a new dataset (no re-rendering)"
 DESCRIPTION = (
@@ -21,7 +23,7 @@ def add_arguments(p) -> None:
     p.add_argument("--in", dest="src", required=True, metavar="DIR", help="rendered dataset")
     p.add_argument("--out", dest="dst", required=True, metavar="DIR2", help="new dataset folder")
     p.add_argument("--sensor", default="kinect_v1", help="sensor model name (see the registry)")
-    p.add_argument("--noise-scale", type=float, default=None, metavar="S",
+    p.add_argument("--noise-scale", type=number(0, 100), default=None, metavar="S",
                    help="scale of the stochastic parts (0 = none, 1 = Kinect v1, >1 worse); "
                         "default: the model's own (1)")
     p.add_argument("--off", nargs="+", action="extend", default=[], metavar="EFFECT",
@@ -30,7 +32,7 @@ def add_arguments(p) -> None:
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE",
                    help="any other sensor parameter (repeatable, JSON values), e.g. "
                         "--sensor-param edge_jump_px=2 --sensor-param max_depth=3.5")
-    p.add_argument("--workers", type=int, default=2, help="worker processes")
+    p.add_argument("--workers", type=integer(1, 256), default=2, help="worker processes")
 
 
 def run(args) -> int:
@@ -38,6 +40,7 @@ def run(args) -> int:
     from simloc.sensors.spec import parse_sensor_params
 
     params = parse_sensor_params(args.sensor_param)
+    check_sensor_params(args.sensor, params)
     if args.noise_scale is not None:
         params["noise_scale"] = args.noise_scale
     if args.off:

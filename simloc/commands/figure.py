@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from simloc.commands._options import integer
 from simloc.errors import SimlocError
 
 NAME = "figure"
@@ -14,7 +15,7 @@ def add_arguments(p):
     p.add_argument("--data", required=True, help="dataset folder (7-Scenes layout)")
     p.add_argument("--frame", default=None, help="SEQ/INDEX, e.g. 1/120 (default: the first frame of seq-01)")
     p.add_argument("--out", default=None, help="PNG file (default: <data>/figures/conv-depth.png)")
-    p.add_argument("--kernel", type=int, default=11, help="convolution size, px (odd)")
+    p.add_argument("--kernel", type=integer(1, 101), default=11, help="convolution size, px (odd)")
     p.add_argument("--ideal", action="store_true", help="use the noise-free depth.ideal.png instead of depth.png")
 
 

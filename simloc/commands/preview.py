@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from simloc.commands._options import SEED, integer
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.render.sim7 import SIM7, SIM7_NAME
 
@@ -22,10 +23,10 @@ def add_arguments(p):
                    help="shipped scene name, sim7 (one PNG per sim-* scene into the --out folder), "
                         ".toml scene file or mesh file")
     p.add_argument("--out", default=None, help="PNG to write (default: previews/<scene>.png; with sim7 a folder)")
-    p.add_argument("--views", type=int, default=4, help="number of rendered views")
-    p.add_argument("--width", type=int, default=320, help="view width, px")
-    p.add_argument("--height", type=int, default=240, help="view height, px")
-    p.add_argument("--seed", type=int, default=0, help="seed of the trajectories (as simloc render --seed)")
+    p.add_argument("--views", type=integer(1, 64), default=4, help="number of rendered views")
+    p.add_argument("--width", type=integer(16, 4096), default=320, help="view width, px")
+    p.add_argument("--height", type=integer(16, 4096), default=240, help="view height, px")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the trajectories (as simloc render --seed)")
     p.add_argument("--gl", choices=["osmesa", "egl"], default=None, help="headless GL platform")
     add_mesh_arguments(p)
 

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from simloc.commands._options import SEED, SIDE, WORKERS, check_sensor_params, integer, number
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.errors import SimlocError
-from simloc.render.job import RIGS, RenderConfig, render_dataset
+from simloc.render.job import MAX_FRAMES, RIGS, RenderConfig, render_dataset
 from simloc.render.sim7 import SIM7_NAME, render_sim7
 from simloc.sensors import sensor_names
 from simloc.sensors.spec import parse_sensor_params
@@ -31,22 +32,24 @@ def add_arguments(p):
     p.add_argument("--scene", default="room",
                    help="shipped scene name (see `simloc scenes`), sim7 (all seven sim-* scenes into --out/<scene>), "
                         "or a path to a .toml scene file or a mesh file (.obj .ply .glb .gltf .off .stl)")
-    p.add_argument("--frames", type=int, default=None, help="total frames over all sequences (default: the scene's)")
+    p.add_argument("--frames", type=integer(1, MAX_FRAMES), default=None,
+                   help="total frames over all sequences (default: the scene's)")
     p.add_argument("--out", default=None, help="output folder (default: data/<scene>)")
     p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
                    help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
-    p.add_argument("--seed", type=int, default=0, help="seed of trajectories and sensor noise")
-    p.add_argument("--sequences", type=int, default=None, help="number of sequences in all (default: the scene's)")
-    p.add_argument("--test-sequences", type=int, default=None, help="how many of them go to TestSplit.txt")
-    p.add_argument("--width", type=int, default=640, help="image width, px")
-    p.add_argument("--height", type=int, default=480, help="image height, px")
-    p.add_argument("--focal", type=float, default=None,
+    p.add_argument("--seed", type=SEED, default=0, help="seed of trajectories and sensor noise")
+    p.add_argument("--sequences", type=integer(2, 1000), default=None,
+                   help="number of sequences in all (default: the scene's)")
+    p.add_argument("--test-sequences", type=integer(1, 999), default=None, help="how many of them go to TestSplit.txt")
+    p.add_argument("--width", type=SIDE, default=640, help="image width, px")
+    p.add_argument("--height", type=SIDE, default=480, help="image height, px")
+    p.add_argument("--focal", type=number(0, 1e6, lo_open=True), default=None,
                    help="depth camera focal length, px (default 585 at 640 px width, scaled with --width)")
     p.add_argument("--rig", choices=RIGS, default="registered",
                    help="registered: one camera for colour and depth; "
                         "7scenes: colour from an f=525 camera 2.5 cm beside the depth camera")
-    p.add_argument("--workers", type=int, default=0, help="render processes (0 = one per core)")
+    p.add_argument("--workers", type=WORKERS, default=0, help="render processes (0 = one per core)")
     p.add_argument("--shard", type=str, default="1/1", help="render only share I of N of the sequences")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--force", action="store_true", help="replace an existing dataset in --out")
@@ -68,9 +71,11 @@ def run(args) -> int:
         raise SimlocError("--resume and --force exclude each other")
     if args.trajectory_align and not args.trajectory:
         raise SimlocError("--trajectory-align needs --trajectory")
+    params = parse_sensor_params(args.sensor_param)
+    check_sensor_params(args.sensor, params)
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
-        sensor_params=parse_sensor_params(args.sensor_param), seed=args.seed, sequences=args.sequences,
+        sensor_params=params, seed=args.seed, sequences=args.sequences,
         test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from simloc.format import (
     sequence_dir_name,
     sequence_numbers,
 )
+from simloc.format.manifest import read_manifest
 
 
 def summarize(root: str | Path, depth_samples: int = 20) -> dict:
@@ -26,6 +26,7 @@ def summarize(root: str | Path, depth_samples: int = 20) -> dict:
     root = Path(root)
     if not root.is_dir():
         raise SimlocError(f"{root}: no such dataset folder")
+    manifest = read_manifest(root) if (root / "manifest.json").is_file() else {}
     seq_numbers = sequence_numbers(root)
     if not seq_numbers:
         raise SimlocError(f"{root}: no seq-XX folders, so not a 7-Scenes-layout dataset")
@@ -55,12 +56,6 @@ def summarize(root: str | Path, depth_samples: int = 20) -> dict:
         seqs.append({"sequence": k, "split": splits.get(k, "-"), "frames": len(poses), "contiguous": contiguous,
                      "path_m": path_len, "valid_depth": float(np.nanmean(v)) if v else float("nan")})
     P = np.concatenate(positions) if positions else np.zeros((0, 3))
-    manifest = {}
-    if (root / "manifest.json").is_file():
-        try:
-            manifest = json.loads((root / "manifest.json").read_text())
-        except json.JSONDecodeError:
-            manifest = {}
     expected = manifest.get("frames_per_sequence", {})
     for s in seqs:
         want = expected.get(str(s["sequence"]))

@@ -13,6 +13,7 @@ import numpy as np
 from simloc.format.atomic import atomic_write_json
 from simloc.format.errors import DatasetFormatError
 from simloc.format.images import DEPTH_INVALID, DEPTH_SCALE
+from simloc.format.validate import check_shape
 from simloc.geometry import check_rigid
 
 SEVEN_SCENES_DEPTH_F = 585.0
@@ -31,6 +32,11 @@ class PinholeIntrinsics:
 
     def scaled(self, sx: float, sy: float) -> PinholeIntrinsics:
         return PinholeIntrinsics(self.fx * sx, self.fy * sy, self.cx * sx, self.cy * sy)
+
+
+_INTRINSICS = {"fx": float, "fy": float, "cx": float, "cy": float}
+CAMERA_SHAPE = {"width": int, "height": int, "depth": _INTRINSICS, "color": _INTRINSICS,
+                "T_color_depth?": [[float]], "depth_scale?": float, "depth_invalid?": int, "registered?": bool}
 
 
 @dataclass
@@ -61,6 +67,13 @@ class CameraRig:
 
     @classmethod
     def from_json(cls, d: dict, source: str = "camera.json") -> CameraRig:
+        check_shape(d, CAMERA_SHAPE, source)
+        for side in ("width", "height"):
+            if d[side] <= 0:
+                raise DatasetFormatError(f"{source}: field '{side}': expected a positive integer, got {d[side]}")
+        for cam in ("depth", "color"):
+            if d[cam]["fx"] <= 0 or d[cam]["fy"] <= 0:
+                raise DatasetFormatError(f"{source}: field '{cam}.fx/fy': expected positive focal lengths")
         try:
             rig = cls(
                 width=int(d["width"]),

@@ -95,7 +95,9 @@ def plan_sequences(frames: int, n: int, m: int, test_ids: list[int] | None = Non
 
 def camera_rig(cfg: RenderConfig) -> CameraRig:
     s = cfg.width / 640.0
-    f = cfg.focal if cfg.focal else 585.0 * s
+    if cfg.focal is not None and not (np.isfinite(cfg.focal) and cfg.focal > 0):
+        raise SimlocError(f"--focal must be a positive number of pixels, got {cfg.focal}")
+    f = cfg.focal if cfg.focal is not None else 585.0 * s
     depth = PinholeIntrinsics(f, f, cfg.width / 2.0, cfg.height / 2.0)
     if cfg.rig == "registered":
         return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=depth, registered=True)
@@ -250,8 +252,10 @@ def check_request(cfg: RenderConfig, plans: list[SequencePlan], out: Path) -> No
 def render_dataset(cfg: RenderConfig) -> dict:
     """Render a dataset; returns a summary dict (frames rendered, skipped, seconds, fps)."""
 
-    if cfg.width <= 0 or cfg.height <= 0:
-        raise SimlocError(f"--width and --height must be positive, got {cfg.width}x{cfg.height}")
+    if not (16 <= cfg.width <= 8192 and 16 <= cfg.height <= 8192):
+        raise SimlocError(f"--width and --height must be in 16..8192 px, got {cfg.width}x{cfg.height}")
+    if not 0 <= cfg.seed < 2**63:
+        raise SimlocError(f"--seed must be a non-negative integer, got {cfg.seed}")
     i, n = cfg.shard
     if not 1 <= i <= n:
         raise SimlocError(f"--shard must be I/N with 1 <= I <= N, got {i}/{n}")
@@ -264,7 +268,7 @@ def render_dataset(cfg: RenderConfig) -> dict:
         plans = replay_plans(replay, cfg, spec)
         n_seq = len(plans)
     else:
-        n_seq = cfg.sequences or spec.sequences
+        n_seq = spec.sequences if cfg.sequences is None else cfg.sequences
         m_seq = cfg.test_sequences if cfg.test_sequences is not None else min(spec.test_sequences, n_seq - 1)
         frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
         default_split = cfg.sequences is None and cfg.test_sequences is None

@@ -18,6 +18,7 @@ from scipy import ndimage
 
 from simloc.errors import SimlocError
 from simloc.scene import textures
+from simloc.scene.extent import check_scene_extent
 from simloc.scene.meshes import MAX_IMAGE_SIDE
 from simloc.scene.shapes import TEMPLATES, Part, Solid
 from simloc.scene.spec import MaterialSpec, ObjectSpec, SceneSpec, object_transform
@@ -212,6 +213,8 @@ def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0
     items = (_room_parts(spec) if spec.room else []) + _object_parts(spec)
     if not items:
         raise SimlocError(f"{spec.source}: the scene contains no geometry")
+    corners = np.concatenate([trimesh.transform_points(trimesh.bounds.corners(p.mesh.bounds), T) for p, _, T in items])
+    check_scene_extent(corners.min(0), corners.max(0), spec.source, grid_pitch, pad=0.5)  # before subdividing
     mat_names = list(spec.materials)
     # 1. charts: subdivided, unmerged geometry with metric surface coordinates
     charts = []  # (world tris (n,3,3), st (n,3,2), normals (n,3), material, chart seed)
@@ -385,6 +388,7 @@ def compute_free_space(spec: SceneSpec, items, collision: trimesh.Trimesh, pitch
             margin = 2 * spec.camera.clearance + 0.2
             lo = np.minimum(lo, np.asarray(spec.camera.volume_min) - margin)
             hi = np.maximum(hi, np.asarray(spec.camera.volume_max) + margin)
+    check_scene_extent(lo, hi, spec.source, pitch)  # the camera volume may widen it
     shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
     origin = lo + pitch / 2
     occ = np.zeros(shape, bool)

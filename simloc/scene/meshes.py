@@ -17,6 +17,7 @@ import trimesh
 from scipy import ndimage
 
 from simloc.errors import SimlocError
+from simloc.scene.extent import check_scene_extent
 from simloc.scene.shapes import Part, Solid
 from simloc.scene.spec import CameraSpec, LightSpec, MaterialSpec, ObjectSpec, SceneSpec, object_transform
 
@@ -356,6 +357,7 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
     lo = np.min([m.bounds[0] for m in meshes], axis=0)
     hi = np.max([m.bounds[1] for m in meshes], axis=0)
     hi = np.maximum(hi, lo + 1e-3)  # a flat mesh (a floor plan) still gets a volume
+    check_scene_extent(lo, hi, str(path), pad=1.0)  # the grid of build_scene covers the bounds + 0.5 m
     inside = camera == "inside" or (camera == "auto" and is_room_like(lo, hi))
     cam = _inside_camera(meshes, lo, hi, opts) if inside else _outside_camera(lo, hi, opts)
     if opts.volume_min is not None and opts.volume_max is not None:
