@@ -57,3 +57,5 @@ def _report(st, out) -> None:
     n = len(st.views)
     print(f"wrote {out}: {n} view{'' if n == 1 else 's'} of {st.scene} (depth in range: {valid}); "
           f"{st.sequences} sequences, min clearance {st.min_clearance:.2f} m")
+    for note in st.notes:
+        print(f"note: {note}")

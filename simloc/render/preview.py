@@ -17,6 +17,7 @@ from simloc.render.job import test_sequence_ids
 from simloc.render.trajectory import plan_sequence
 from simloc.scene.build import build_scene
 from simloc.scene.library import resolve_scene
+from simloc.scene.tour import TourPlanningError
 
 
 @dataclass
@@ -32,6 +33,7 @@ class PreviewStats:
     min_clearance: float = 0.0
     sequences: int = 0
     frames_per_sequence: int = 0
+    notes: list = field(default_factory=list)  # why the preview deviates from what render would do
 
 
 def plan_all(built, seed: int = 0, frames_per_sequence: int | None = None) -> list[np.ndarray]:
@@ -92,13 +94,25 @@ def make_preview(scene: str, out: str | Path | None = None, views: int = 4, widt
         raise SimlocError(f"--views must be at least 1, got {views}")
     if width < 16 or height < 16:
         raise SimlocError(f"--width/--height must be at least 16 px, got {width}x{height}")
-    spec = resolve_scene(scene, **(mesh_options or {}))
+    notes = []
+    opts = dict(mesh_options or {})
+    try:
+        spec = resolve_scene(scene, **opts)
+    except TourPlanningError as e:  # preview anyway, at the clearance the scene allows, and say so
+        opts["clearance"] = max(0.9 * e.allowed, 0.02)
+        notes.append(f"{e}; previewed with --clearance {opts['clearance']:.2f}")
+        spec = resolve_scene(scene, **opts)
     built = build_scene(spec, texel_scale=0.5)
-    trajs = plan_all(built, seed, frames_per_sequence)
+    try:
+        trajs = plan_all(built, seed, frames_per_sequence)
+    except SimlocError as e:  # render would refuse these trajectories; show them all the same
+        notes.append(f"{e}; previewed without keeping the clearance")
+        built.spec.camera.clearance = 0.0
+        trajs = plan_all(built, seed, frames_per_sequence)
     chosen = pick_views(trajs, views)
     shots = render_views(built, trajs, chosen, width, height, gl)
     stats = PreviewStats(scene=spec.name, views=[(s + 1, i) for s, i in chosen], sequences=len(trajs),
-                         frames_per_sequence=len(trajs[0]))
+                         frames_per_sequence=len(trajs[0]), notes=notes)
     for _rgb, d in shots:
         stats.hit.append(float((d > 0).mean()))
         stats.valid.append(float(((d >= min_depth) & (d <= max_depth)).mean()))

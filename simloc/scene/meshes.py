@@ -20,6 +20,7 @@ from simloc.errors import SimlocError
 from simloc.scene.extent import check_scene_extent
 from simloc.scene.shapes import Part, Solid
 from simloc.scene.spec import CameraSpec, LightSpec, MaterialSpec, ObjectSpec, SceneSpec, object_transform
+from simloc.scene.tour import TourPlanningError, plan_tour
 
 MESH_MATERIAL = "mesh_default"  # procedural material of mesh files that bring no colours
 CAMERA_MODES = ("auto", "inside", "outside")
@@ -209,19 +210,8 @@ def _border(shape) -> np.ndarray:
 # ---------------------------------------------------------------- a mesh file as a scene
 
 
-def _occupancy(meshes: list[trimesh.Trimesh], lo, hi, pitch: float) -> np.ndarray:
-    shape = np.maximum(np.ceil((hi - lo) / pitch).astype(int), 1)
-    occ = np.zeros(shape, bool)
-    for m in meshes:
-        pts, _ = trimesh.sample.sample_surface(m, int(m.area / pitch**2 * 3) + 200, seed=0)
-        idx = np.floor((pts - lo) / pitch).astype(int)
-        ok = np.all((idx >= 0) & (idx < shape), axis=1)
-        occ[tuple(idx[ok].T)] = True
-    return occ
-
-
-def _inside_camera(meshes, lo, hi, opts: MeshOptions) -> CameraSpec:
-    """A room-like mesh: a tour through the most open part of its interior at eye height."""
+def _inside_camera(meshes, lo, hi, opts: MeshOptions, source: str = "mesh") -> CameraSpec:
+    """A room-like mesh: a tour planned in its free space (simloc.scene.tour) at eye height."""
     ext = hi - lo
     inset = np.minimum(np.maximum(opts.clearance, 0.15 * ext), 0.45 * ext)
     vmin = lo + inset
@@ -229,30 +219,21 @@ def _inside_camera(meshes, lo, hi, opts: MeshOptions) -> CameraSpec:
     vmin[2] = lo[2] + max(0.35 * ext[2], min(1.0, 0.45 * ext[2]))
     vmax[2] = lo[2] + max(0.55 * ext[2], min(1.7, 0.75 * ext[2]))
     vmin, vmax = _narrow(vmin, vmax, opts)
-    pitch = float(np.clip(ext.max() / 80, 0.05, 0.2))
-    occ = _occupancy(meshes, lo, hi, pitch)
-    k0 = int(np.clip((vmin[2] - lo[2]) / pitch, 0, occ.shape[2] - 1))
-    k1 = int(np.clip((vmax[2] - lo[2]) / pitch, k0 + 1, occ.shape[2]))
-    band = occ[:, :, k0:k1].any(axis=2)
-    clear2d = ndimage.distance_transform_edt(~band) * pitch
-    c, r = (vmin + vmax) / 2, (vmax - vmin) / 2 * 0.7
-    a = np.linspace(0, 2 * np.pi, 10, endpoint=False)
-    path = []
-    for ang in a:
-        best, best_c = None, -1.0
-        # slide towards the centre until the point is clear of the mesh by the depth camera's minimum
-        # range (0.8 m) and a margin, or take the clearest place on the way
-        want = max(opts.clearance + 0.2, 0.9)
-        for f in (1.0, 0.85, 0.7, 0.55, 0.4, 0.25):
-            p = np.array([c[0] + f * r[0] * np.cos(ang), c[1] + f * r[1] * np.sin(ang)])
-            ij = np.clip(((p - lo[:2]) / pitch).astype(int), 0, np.array(band.shape) - 1)
-            cl = clear2d[ij[0], ij[1]]
-            if cl > best_c:
-                best, best_c = p, cl
-            if cl >= want:
-                best = p
-                break
-        path.append((float(best[0]), float(best[1]), float(c[2] + 0.1 * r[2] * np.sin(2 * ang))))
+    region = (vmin[:2], vmax[:2])
+    try:
+        tour = plan_tour(meshes, lo, hi, opts.clearance, (vmin[2], vmax[2]), region, source=source)
+    except TourPlanningError:
+        if opts.volume_min is not None or opts.volume_max is not None:
+            raise
+        # no loop at eye height in the central part: anywhere in the room between 0.8 and 2.1 m
+        band = (lo[2] + min(0.8, 0.3 * ext[2]), lo[2] + min(2.1, 0.85 * ext[2]))
+        tour = plan_tour(meshes, lo, hi, opts.clearance, band, (lo[:2], hi[:2]), source=source,
+                         prefer_z=(vmin[2] + vmax[2]) / 2)
+        vmin = np.minimum(vmin, tour.waypoints.min(0) - [0.35, 0.35, 0.2])
+        vmax = np.maximum(vmax, tour.waypoints.max(0) + [0.35, 0.35, 0.2])
+        vmin, vmax = np.maximum(vmin, lo), np.minimum(vmax, hi)
+    path = [tuple(map(float, p)) for p in tour.waypoints]
+    c = tour.center
     look = [tuple(map(float, p)) for p in opts.look_at] if opts.look_at else _surround_targets(meshes, c)
     return CameraSpec(volume_min=tuple(map(float, vmin)), volume_max=tuple(map(float, vmax)), path=path,
                       look_at=look, clearance=opts.clearance, speed=(0.15, 0.4),
@@ -359,7 +340,7 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
     hi = np.maximum(hi, lo + 1e-3)  # a flat mesh (a floor plan) still gets a volume
     check_scene_extent(lo, hi, str(path), pad=1.0)  # the grid of build_scene covers the bounds + 0.5 m
     inside = camera == "inside" or (camera == "auto" and is_room_like(lo, hi))
-    cam = _inside_camera(meshes, lo, hi, opts) if inside else _outside_camera(lo, hi, opts)
+    cam = _inside_camera(meshes, lo, hi, opts, str(path)) if inside else _outside_camera(lo, hi, opts)
     if opts.volume_min is not None and opts.volume_max is not None:
         cam.path = None  # an ellipse inside the user's volume
     elif cam.path is not None:
