@@ -35,5 +35,5 @@ def check_scene_extent(lo, hi, source: str, pitch: float = GRID_PITCH, pad: floa
         hint = "; ".join(f"if it is in {unit}, pass --scale {f:g}" for f, unit in fits)
     else:
         hint = f"scale it to metres with --scale (at most about {side:.0f} m wide)"
-    raise SimlocError(f"{source}: scene is {size} units, too large for the free-space grid of the camera "
-                      f"planner; {hint}")
+    raise SimlocError(f"{source}: scene is {size} units; {hint} (as metres it is too large for the camera "
+                      f"planner's free-space grid)")
