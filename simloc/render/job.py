@@ -196,6 +196,10 @@ def _output_check(cfg: RenderConfig, identity: dict):
         if empty:
             return
         sibling = shards and old is not None and not _identity_diff(old, identity)
+        if shards and old is not None and not sibling and not cfg.force:
+            raise SimlocError(f"--shard: {out} holds a dataset rendered with different settings "
+                              f"({', '.join(_identity_diff(old, identity))}); shards join only a folder of "
+                              f"their own job (same options), or use --force to replace it")
         if cfg.force and not sibling:
             clear_listed(out, "simloc render --force")
             return
