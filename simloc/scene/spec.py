@@ -174,6 +174,8 @@ def load_scene_file(path: str | Path) -> SceneSpec:
 
 
 def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None) -> SceneSpec:
+    """A scene file's parsed TOML as a SceneSpec: one parser per section, in the order they refer to
+    each other (materials before the room and objects that name them)."""
     top = _Keys(data, "", file)
     top.check_known({"name", "description", "seed", "split", "room", "materials", "objects",
                      "camera", "lighting", "texel_density", "double_sided"})
@@ -185,24 +187,39 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
         double_sided=top.get("double_sided", "bool", False),
         source=file,
     )
-    split = top.sub("split", None)
-    if split:
-        split.check_known({"sequences", "test_sequences", "frames_per_sequence", "test_ids"})
-        spec.sequences = split.get("sequences", "int", spec.sequences)
-        spec.test_sequences = split.get("test_sequences", "int", spec.test_sequences)
-        spec.frames_per_sequence = split.get("frames_per_sequence", "int", spec.frames_per_sequence)
-        if not 0 < spec.test_sequences < spec.sequences:
-            raise split.err("test_sequences", f"must be between 1 and sequences - 1 = {spec.sequences - 1}")
-        if "test_ids" in split.t:
-            ids = split.t["test_ids"]
-            ok = isinstance(ids, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in ids)
-            if not ok or len(ids) != spec.test_sequences or len(set(ids)) != len(ids) \
-                    or not all(1 <= k <= spec.sequences for k in ids):
-                raise split.err("test_ids", f"expected {spec.test_sequences} distinct sequence numbers in "
-                                            f"1..{spec.sequences}, got {ids!r}")
-            spec.test_ids = sorted(ids)
+    _parse_split(top.sub("split", None), spec)
+    _parse_materials(top.sub("materials"), spec)
+    _parse_room(top.sub("room", None), spec)
+    _parse_objects(top, data.get("objects", []), spec, file, base_dir)
+    _parse_camera(top.sub("camera", None), spec)
+    _parse_lighting(top.sub("lighting", None), spec, file)
+    if spec.room is None and not spec.objects:
+        raise SceneFileError(f"{file}: the scene has neither a [room] nor any [[objects]]")
+    return spec
 
-    mats = top.sub("materials")
+
+def _parse_split(split: _Keys | None, spec: SceneSpec) -> None:
+    """[split]: sequences, test_sequences, frames_per_sequence, test_ids."""
+    if not split:
+        return
+    split.check_known({"sequences", "test_sequences", "frames_per_sequence", "test_ids"})
+    spec.sequences = split.get("sequences", "int", spec.sequences)
+    spec.test_sequences = split.get("test_sequences", "int", spec.test_sequences)
+    spec.frames_per_sequence = split.get("frames_per_sequence", "int", spec.frames_per_sequence)
+    if not 0 < spec.test_sequences < spec.sequences:
+        raise split.err("test_sequences", f"must be between 1 and sequences - 1 = {spec.sequences - 1}")
+    if "test_ids" in split.t:
+        ids = split.t["test_ids"]
+        ok = isinstance(ids, list) and all(isinstance(k, int) and not isinstance(k, bool) for k in ids)
+        if not ok or len(ids) != spec.test_sequences or len(set(ids)) != len(ids) \
+                or not all(1 <= k <= spec.sequences for k in ids):
+            raise split.err("test_ids", f"expected {spec.test_sequences} distinct sequence numbers in "
+                                        f"1..{spec.sequences}, got {ids!r}")
+        spec.test_ids = sorted(ids)
+
+
+def _parse_materials(mats: _Keys, spec: SceneSpec) -> None:
+    """[materials.NAME]: texture, colour and flags of each material."""
     for name in mats.t:
         m = mats.sub(name)
         m.check_known({"texture", "color", "params", "density", "ir_absorbing", "specular", "seed"})
@@ -218,30 +235,37 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
             specular=m.get("specular", "bool", False), seed=m.get("seed", "int", None),
         )
 
-    def material_ref(keys, k, default=...):
-        name = keys.get(k, "string", default)
-        if name is not None and name not in spec.materials:
-            raise keys.err(k, f"unknown material {name!r}; defined: {', '.join(sorted(spec.materials))}")
-        return name
 
-    room = top.sub("room", None)
-    if room:
-        room.check_known({"size", "floor", "ceiling", "walls"})
-        size = room.get("size", "vector", n=3)
-        if min(size) <= 0:
-            raise room.err("size", f"expected positive sizes, got {list(size)}")
-        walls = room.t.get("walls")
-        if isinstance(walls, str):
-            walls = [walls] * 4
-        if not (isinstance(walls, list) and len(walls) == 4 and all(isinstance(w, str) for w in walls)):
-            raise room.err("walls", "expected a material name or a list of 4 (walls at y=0, x=max, y=max, x=0)")
-        for w in walls:
-            if w not in spec.materials:
-                raise room.err("walls", f"unknown material {w!r}; defined: {', '.join(sorted(spec.materials))}")
-        spec.room = RoomSpec(size=size, floor=material_ref(room, "floor"),
-                             ceiling=material_ref(room, "ceiling"), walls=walls)
+def _material_ref(keys: _Keys, k: str, spec: SceneSpec, default=...):
+    """A key naming a material defined in [materials] (None when optional and absent)."""
+    name = keys.get(k, "string", default)
+    if name is not None and name not in spec.materials:
+        raise keys.err(k, f"unknown material {name!r}; defined: {', '.join(sorted(spec.materials))}")
+    return name
 
-    objs = data.get("objects", [])
+
+def _parse_room(room: _Keys | None, spec: SceneSpec) -> None:
+    """[room]: size and the materials of floor, ceiling and walls."""
+    if not room:
+        return
+    room.check_known({"size", "floor", "ceiling", "walls"})
+    size = room.get("size", "vector", n=3)
+    if min(size) <= 0:
+        raise room.err("size", f"expected positive sizes, got {list(size)}")
+    walls = room.t.get("walls")
+    if isinstance(walls, str):
+        walls = [walls] * 4
+    if not (isinstance(walls, list) and len(walls) == 4 and all(isinstance(w, str) for w in walls)):
+        raise room.err("walls", "expected a material name or a list of 4 (walls at y=0, x=max, y=max, x=0)")
+    for w in walls:
+        if w not in spec.materials:
+            raise room.err("walls", f"unknown material {w!r}; defined: {', '.join(sorted(spec.materials))}")
+    spec.room = RoomSpec(size=size, floor=_material_ref(room, "floor", spec),
+                         ceiling=_material_ref(room, "ceiling", spec), walls=walls)
+
+
+def _parse_objects(top: _Keys, objs, spec: SceneSpec, file: str, base_dir: Path | None) -> None:
+    """[[objects]]: templates and mesh files with their placement and materials."""
     if not isinstance(objs, list):
         raise top.err("objects", "expected an array of tables ([[objects]])")
     for i, o in enumerate(objs):
@@ -269,51 +293,54 @@ def parse_scene(data: dict, file: str = "<scene>", base_dir: Path | None = None)
             type=typ, name=ok.get("name", "string", f"{typ}{i}"),
             size=ok.get("size", "vector", (1.0, 1.0, 1.0), n=3),
             position=ok.get("position", "vector", (0.0, 0.0, 0.0), n=3), rotation_deg=rot,
-            material=material_ref(ok, "material", None), materials=dict(roles),
+            material=_material_ref(ok, "material", spec, None), materials=dict(roles),
             options=ok.get("options", "table", {}), path=path, scale=ok.get("scale", "number", 1.0),
         ))
         if spec.objects[-1].material is None and not roles and typ != "mesh":
             raise ok.err("material", "missing (give `material` or a `materials` table of roles)")
 
-    cam = top.sub("camera", None)
-    if cam:
-        cam.check_known({"volume_min", "volume_max", "path", "look_at", "clearance", "speed", "focus_distance",
-                         "view"})
-        vmin = cam.get("volume_min", "vector", n=3)
-        vmax = cam.get("volume_max", "vector", n=3)
-        if not all(a < b for a, b in zip(vmin, vmax)):
-            raise cam.err("volume_max", f"must exceed volume_min in every axis, got {list(vmin)} .. {list(vmax)}")
-        path_pts = cam.get("path", "points", None)
-        if path_pts is not None and len(path_pts) < 3:
-            raise cam.err("path", "a tour needs at least 3 waypoints")
-        speed = cam.get("speed", "vector", (0.15, 0.4), n=2)
-        if not 0 < speed[0] <= speed[1]:
-            raise cam.err("speed", f"expected [min, max] with 0 < min <= max, got {list(speed)}")
-        spec.camera = CameraSpec(
-            volume_min=vmin, volume_max=vmax, path=path_pts, look_at=cam.get("look_at", "points", []),
-            clearance=cam.get("clearance", "number", 0.3), speed=speed,
-            focus_distance=cam.get("focus_distance", "number", 2.0),
-            view=cam.get("view", "string", "outward"),
-        )
-        if spec.camera.view not in CAMERA_VIEWS:
-            raise cam.err("view", f"expected one of {', '.join(CAMERA_VIEWS)}, got {spec.camera.view!r}")
 
-    light = top.sub("lighting", None)
-    if light:
-        light.check_known({"ambient", "lights"})
-        spec.ambient = light.get("ambient", "number", spec.ambient)
-        lights = light.t.get("lights", [])
-        if not isinstance(lights, list):
-            raise light.err("lights", "expected an array of tables ([[lighting.lights]])")
-        for i, l in enumerate(lights):
-            lk = _Keys(l, f"lighting.lights[{i}]", file)
-            lk.check_known({"position", "intensity", "falloff"})
-            spec.lights.append(LightSpec(position=lk.get("position", "vector", n=3),
-                                         intensity=lk.get("intensity", "number", 1.0),
-                                         falloff=lk.get("falloff", "number", 3.0)))
-    if spec.room is None and not spec.objects:
-        raise SceneFileError(f"{file}: the scene has neither a [room] nor any [[objects]]")
-    return spec
+def _parse_camera(cam: _Keys | None, spec: SceneSpec) -> None:
+    """[camera]: the volume, tour, targets, clearance, speed and view of the trajectories."""
+    if not cam:
+        return
+    cam.check_known({"volume_min", "volume_max", "path", "look_at", "clearance", "speed", "focus_distance",
+                     "view"})
+    vmin = cam.get("volume_min", "vector", n=3)
+    vmax = cam.get("volume_max", "vector", n=3)
+    if not all(a < b for a, b in zip(vmin, vmax)):
+        raise cam.err("volume_max", f"must exceed volume_min in every axis, got {list(vmin)} .. {list(vmax)}")
+    path_pts = cam.get("path", "points", None)
+    if path_pts is not None and len(path_pts) < 3:
+        raise cam.err("path", "a tour needs at least 3 waypoints")
+    speed = cam.get("speed", "vector", (0.15, 0.4), n=2)
+    if not 0 < speed[0] <= speed[1]:
+        raise cam.err("speed", f"expected [min, max] with 0 < min <= max, got {list(speed)}")
+    spec.camera = CameraSpec(
+        volume_min=vmin, volume_max=vmax, path=path_pts, look_at=cam.get("look_at", "points", []),
+        clearance=cam.get("clearance", "number", 0.3), speed=speed,
+        focus_distance=cam.get("focus_distance", "number", 2.0),
+        view=cam.get("view", "string", "outward"),
+    )
+    if spec.camera.view not in CAMERA_VIEWS:
+        raise cam.err("view", f"expected one of {', '.join(CAMERA_VIEWS)}, got {spec.camera.view!r}")
+
+
+def _parse_lighting(light: _Keys | None, spec: SceneSpec, file: str) -> None:
+    """[lighting]: ambient level and [[lighting.lights]]."""
+    if not light:
+        return
+    light.check_known({"ambient", "lights"})
+    spec.ambient = light.get("ambient", "number", spec.ambient)
+    lights = light.t.get("lights", [])
+    if not isinstance(lights, list):
+        raise light.err("lights", "expected an array of tables ([[lighting.lights]])")
+    for i, item in enumerate(lights):
+        lk = _Keys(item, f"lighting.lights[{i}]", file)
+        lk.check_known({"position", "intensity", "falloff"})
+        spec.lights.append(LightSpec(position=lk.get("position", "vector", n=3),
+                                     intensity=lk.get("intensity", "number", 1.0),
+                                     falloff=lk.get("falloff", "number", 3.0)))
 
 
 def object_transform(obj: ObjectSpec) -> np.ndarray:
