@@ -6,6 +6,7 @@ from pathlib import Path
 
 from simloc.commands._options import SEED, integer
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
+from simloc.errors import SimlocError
 from simloc.render.sim7 import SIM7, SIM7_NAME
 
 NAME = "preview"
@@ -42,6 +43,10 @@ def run(args) -> int:
                                  height=args.height, seed=args.seed, gl=args.gl), folder / f"{scene}.png")
         return 0
     out = args.out
+    if out is not None and Path(out).is_dir():
+        raise SimlocError(f"--out {out}: is a folder; give the PNG file to write")
+    if out is not None and Path(out).parent.exists() and not Path(out).parent.is_dir():
+        raise SimlocError(f"--out {out}: {Path(out).parent} is not a folder")
     if out is None:
         from simloc.scene.library import resolve_scene
 

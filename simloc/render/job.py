@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 import simloc
-from simloc.dataset.runner import clear_listed, open_output, plan_chunks, run_chunks
+from simloc.dataset.runner import clear_listed, folder_entries, open_output, plan_chunks, run_chunks
 from simloc.dataset.writer import frame_complete, write_frame
 from simloc.errors import SimlocError
 from simloc.format import (
@@ -231,6 +231,16 @@ def _identity_diff(old: dict, identity: dict) -> list[str]:
     return [k for k in identity if old.get(k) != identity[k]]
 
 
+def _precheck_output(out: Path, cfg: RenderConfig) -> None:
+    """What can be told of the output folder without the scene: a file, or a folder in use."""
+    if out.exists() and not out.is_dir():
+        raise SimlocError(f"--out {out}: exists and is not a folder")
+    if cfg.resume or cfg.force or cfg.shard[1] > 1 or not folder_entries(out):
+        return
+    raise SimlocError(f"output folder {out} exists and is not empty; use --resume to continue it "
+                      f"or --force to replace it")
+
+
 def check_request(cfg: RenderConfig, plans: list[SequencePlan], out: Path) -> None:
     """Refuse, before anything expensive, a request that cannot be written: an output path that is
     a file, or more frames than the free disk space holds (at a lower bound of the compressed size)."""
@@ -264,6 +274,8 @@ def render_dataset(cfg: RenderConfig) -> dict:
     if not 1 <= i <= n:
         raise SimlocError(f"--shard must be I/N with 1 <= I <= N, got {i}/{n}")
     sensor = get_sensor(cfg.sensor, **cfg.sensor_params)
+    if cfg.out is not None:  # the output before the scene (a mesh's tour takes seconds to plan)
+        _precheck_output(Path(cfg.out), cfg)
     spec = resolve_scene(cfg.scene, **cfg.mesh_options)
     replay = None
     if cfg.trajectory:

@@ -116,6 +116,7 @@ CASES = [
     ("render {R} --out {i}/afile/sub", "afile"),
     ("render {R} --resume --force --out {o}", "--resume and --force exclude each other"),
     ("render {R} --out {i}/notsimloc", "exists and is not empty"),
+    ("render --scene {i}/cube.ply --frames 12 --out {i}/notsimloc", "exists and is not empty"),
     ("render {R} --force --out {i}/notsimloc", "no manifest.json, so simloc did not write it"),
     ("render {R} --resume --out {i}/notsimloc", "--resume"),
     ("render {R} --resume --out {i}/ds_list", "ds_list/manifest.json: top level: expected an object"),
@@ -146,6 +147,8 @@ CASES = [
     ("preview --seed -1 --out {o}/p.png", "argument --seed"),
     ("preview --scene {i}/cube.ply --scale 0 --out {o}/p.png", "argument --scale"),
     ("preview --scene {i}/room_mm.ply --out {o}/p.png", "if it is in millimetres, pass --scale 0.001"),
+    ("preview --out {i}", "is a folder; give the PNG file"),
+    ("preview --out {i}/afile/p.png", "afile is not a folder"),
     ("figure conv-depth --data {i}/ds --kernel 0 --out {o}/f.png", "argument --kernel"),
     ("figure conv-depth --data {i}/nowhere --out {o}/f.png", "nowhere"),
 ]

@@ -86,6 +86,22 @@ def test_vignetting_darkens_corners_only():
     assert out[240, 320].mean() >= 199 and out[0, 0].mean() < 200 * 0.8
 
 
+@pytest.mark.parametrize("k", [0.25, 0.4])
+def test_vignetting_is_one_minus_k_r_squared(k):
+    """out / in = 1 - k r^2 with r = 1 at the corner pixels, r = 0 at the image centre (0.25 is
+    the default): at the centre, the edge midpoints and the corners, to one grey level."""
+    h, w = 480, 640
+    params = ColorParams(off=ALL_BUT["vignetting"]) if k == 0.25 else ColorParams(off=ALL_BUT["vignetting"],
+                                                                                 vignetting=k)
+    out = simulate_color(grey(200, h, w), ctx(), params, np.random.default_rng(0)).astype(float)
+    cy, cx = (h - 1) / 2, (w - 1) / 2
+    corner2 = cx**2 + cy**2
+    for v, u in [(0, 0), (h - 1, w - 1), (0, w - 1), (int(cy), 0), (0, int(cx)), (int(cy), int(cx)), (100, 500)]:
+        r2 = ((u - cx) ** 2 + (v - cy) ** 2) / corner2
+        assert abs(out[v, u].mean() - 200 * (1 - k * r2)) <= 1.0, (v, u, out[v, u], 200 * (1 - k * r2))
+    assert abs(out[0, 0].mean() - 200 * (1 - k)) <= 1.0  # the corner: exactly the parameter
+
+
 def test_motion_blur_follows_the_trajectory_velocity():
     rgb = np.zeros((120, 160, 3), np.uint8)
     rgb[:, 80:] = 255  # a vertical edge

@@ -28,13 +28,49 @@ def test_opencv_opengl_round_trip_is_identity():
     np.testing.assert_allclose(opengl_to_opencv(opencv_to_opengl(T)), T, atol=1e-12)
 
 
-def test_opencv_to_opengl_flips_y_and_z_axes_only():
-    T = random_poses(1)[0]
-    G = opencv_to_opengl(T)
-    np.testing.assert_allclose(G[:3, 0], T[:3, 0])  # x right in both
-    np.testing.assert_allclose(G[:3, 1], -T[:3, 1])  # OpenGL y up = -OpenCV y down
-    np.testing.assert_allclose(G[:3, 2], -T[:3, 2])  # OpenGL looks down -z
-    np.testing.assert_allclose(G[:3, 3], T[:3, 3])  # same camera centre
+def _camera_looking_along_world_x() -> np.ndarray:
+    """OpenCV camera at (1, 2, 1.5) looking along world +x, image right = world -y, image down =
+    world -z, written out by hand (x right, y down, z forward: the OpenCV axes)."""
+    T = np.eye(4)
+    T[:3, 0] = [0.0, -1.0, 0.0]
+    T[:3, 1] = [0.0, 0.0, -1.0]
+    T[:3, 2] = [1.0, 0.0, 0.0]
+    T[:3, 3] = [1.0, 2.0, 1.5]
+    return T
+
+
+def test_opencv_to_opengl_against_the_opengl_convention_written_out():
+    # OpenGL camera: x right, y up, looking down -z (pyrender's and OpenGL's convention)
+    G = opencv_to_opengl(_camera_looking_along_world_x())
+    expected = np.array([[0.0, 0.0, -1.0, 1.0],
+                         [-1.0, 0.0, 0.0, 2.0],
+                         [0.0, 1.0, 0.0, 1.5],
+                         [0.0, 0.0, 0.0, 1.0]])
+    np.testing.assert_array_equal(G, expected)
+    # a point 2 m ahead, 0.5 m to the right and 0.3 m up: in front (z < 0) and up (y > 0) for OpenGL
+    p = np.array([3.0, 1.5, 1.8, 1.0])
+    np.testing.assert_allclose(np.linalg.inv(G) @ p, [0.5, 0.3, -2.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(invert_rigid(_camera_looking_along_world_x()) @ p, [0.5, -0.3, 2.0, 1.0], atol=1e-12)
+
+
+def test_opengl_pose_projects_where_the_opencv_intrinsics_say():
+    """pyrender's own projection of the converted pose lands on the OpenCV pixel u = fx X/Z + cx."""
+    pyrender = pytest.importorskip("pyrender")
+    fx, fy, cx, cy, w, h = 500.0, 480.0, 330.0, 235.0, 640, 480
+    cam = pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=0.05, zfar=100.0)
+    P = cam.get_projection_matrix(w, h)
+    T_cv = random_poses(1, seed=3)[0]
+    pts_cam = np.array([[0.3, -0.2, 2.0], [-1.0, 0.5, 4.0], [0.0, 0.0, 1.0]])
+    pts_world = (T_cv[:3, :3] @ pts_cam.T).T + T_cv[:3, 3]
+    u_cv = fx * pts_cam[:, 0] / pts_cam[:, 2] + cx
+    v_cv = fy * pts_cam[:, 1] / pts_cam[:, 2] + cy
+    G = opencv_to_opengl(T_cv)
+    clip = (P @ np.linalg.inv(G) @ np.c_[pts_world, np.ones(3)].T).T
+    ndc = clip[:, :3] / clip[:, 3:]
+    u_gl = (ndc[:, 0] + 1) / 2 * w
+    v_gl = (1 - ndc[:, 1]) / 2 * h  # image rows grow downwards
+    np.testing.assert_allclose(u_gl, u_cv, atol=1e-9)
+    np.testing.assert_allclose(v_gl, v_cv, atol=1e-9)
 
 
 def test_invert_rigid_matches_general_inverse():
