@@ -152,7 +152,7 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         raise SimlocError(f"--in {src}: not a folder")
     if dst.resolve() == src.resolve():
         raise SimlocError("--out must differ from --in (degrade never overwrites its input)")
-    manifest = read_manifest(src, what="--in must be a dataset written by simloc render")
+    manifest = read_manifest(src, what="--in to be a dataset written by simloc render")
     if not manifest.get("complete", True):
         raise SimlocError(f"{src}/manifest.json says the dataset is incomplete; finish rendering first")
     sensor = get_sensor(sensor_name, **sensor_params)  # validates name and parameters

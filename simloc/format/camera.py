@@ -67,7 +67,11 @@ class CameraRig:
 
     @classmethod
     def from_json(cls, d: dict, source: str = "camera.json") -> CameraRig:
-        check_shape(d, CAMERA_SHAPE, source)
+        try:
+            check_shape(d, CAMERA_SHAPE, source)
+        except DatasetFormatError as e:
+            raise DatasetFormatError(str(e).replace(f"{source}: ", f"{source}: malformed camera description: ", 1)) \
+                from None
         for side in ("width", "height"):
             if d[side] <= 0:
                 raise DatasetFormatError(f"{source}: field '{side}': expected a positive integer, got {d[side]}")
