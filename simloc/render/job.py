@@ -258,7 +258,7 @@ def check_request(cfg: RenderConfig, plans: list[SequencePlan], out: Path) -> No
         raise SimlocError(f"--frames {frames}: at most {MAX_FRAMES} frames per run")
     need = frames * cfg.width * cfg.height * MIN_BYTES_PER_PIXEL
     free = shutil.disk_usage(base).free
-    if need > free:
+    if need > free and not cfg.resume:  # a resumed run has most of its frames on disk already
         raise SimlocError(f"--frames {frames} at {cfg.width}x{cfg.height} needs at least {need / 2**30:.1f} GiB "
                           f"and {base} has {free / 2**30:.1f} GiB free; render fewer or smaller frames")
 
