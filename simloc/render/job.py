@@ -252,7 +252,9 @@ def check_request(cfg: RenderConfig, plans: list[SequencePlan], out: Path) -> No
             break
         base = base.parent
     if not base.is_dir():
-        raise SimlocError(f"--out {out}: {base} is not a folder")
+        raise SimlocError(f"--out {out}: not writable ({base} is a file, not a folder)")
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise SimlocError(f"output folder {out} is not writable ({base} is read-only for this user)")
     frames = sum(p.frames for p in plans)
     if frames > MAX_FRAMES:
         raise SimlocError(f"--frames {frames}: at most {MAX_FRAMES} frames per run")

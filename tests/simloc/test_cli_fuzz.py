@@ -113,7 +113,7 @@ CASES = [
     ("render {R} --trajectory {i}/nowhere --out {o}", "nowhere: trajectory not found"),
     # render: output folders
     ("render {R} --out {i}/afile", "afile: exists and is not a folder"),
-    ("render {R} --out {i}/afile/sub", "afile"),
+    ("render {R} --out {i}/afile/sub", "not writable (" ),
     ("render {R} --resume --force --out {o}", "--resume and --force exclude each other"),
     ("render {R} --out {i}/notsimloc", "exists and is not empty"),
     ("render --scene {i}/cube.ply --frames 12 --out {i}/notsimloc", "exists and is not empty"),

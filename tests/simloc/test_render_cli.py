@@ -154,3 +154,61 @@ def test_force_removes_only_what_the_manifest_lists(tmp_path):
     assert (out / "seq-09" / "frame-000000.pose.txt").is_file()
     assert len(list(out.glob("seq-0[123]/*.pose.txt"))) == 60
     assert json.loads((out / "manifest.json").read_text())["seed"] == 3
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_unwritable_output(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    p = run_cli("render", *SMALL, "--out", ro / "d", check=False)
+    assert p.returncode == 2 and "not writable" in p.stderr
+
+
+def test_unwritable_output_path_under_a_file(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    p = run_cli("render", *SMALL, "--out", f / "d", check=False)
+    assert p.returncode == 2 and "not writable" in p.stderr
+
+
+def test_scenes_and_info_commands(small_dataset):
+    p = run_cli("scenes")
+    first = [line.split()[0] for line in p.stdout.splitlines()]
+    assert "room" in first
+    p = run_cli("info", small_dataset)
+    assert "120 frames in 3 sequences" in p.stdout
+    assert p.stdout.count("complete") >= 3 and "INCOMPLETE" not in p.stdout
+    s = json.loads(run_cli("info", small_dataset, "--json").stdout)
+    assert s["frames"] == 120 and s["valid_depth"] > 0.8
+
+
+def test_7scenes_rig_colour_camera_sees_what_registration_predicts(tmp_path):
+    """With --rig 7scenes the colour image comes from an f=525 camera beside the depth camera:
+    registering depth pixels into it (camera.json's T_color_depth) finds the colours that the
+    registered rig shows at those depth pixels (baked lighting is view-independent)."""
+    import cv2
+
+    args = ["--scene", "room", "--frames", 4, "--sequences", 2, "--test-sequences", 1,
+            "--width", 160, "--height", 120, "--workers", 1, "--sensor", "ideal", "--no-progress"]
+    run_cli("render", *args, "--out", tmp_path / "reg", "--rig", "registered")
+    run_cli("render", *args, "--out", tmp_path / "7s", "--rig", "7scenes")
+    rig = read_camera_json(tmp_path / "7s" / "camera.json")
+    assert not rig.registered and rig.color.fx == pytest.approx(525 * 160 / 640)
+    assert np.linalg.norm(np.asarray(rig.T_color_depth)[:3, 3]) == pytest.approx(0.0257, abs=1e-3)
+    f = "seq-01/frame-000001"
+    assert (tmp_path / "reg" / f"{f}.pose.txt").read_bytes() == (tmp_path / "7s" / f"{f}.pose.txt").read_bytes()
+    depth = read_depth_png(tmp_path / "7s" / f"{f}.depth.ideal.png")
+    reg_rgb = cv2.imread(str(tmp_path / "reg" / f"{f}.color.png"))[..., ::-1].astype(int)
+    col_rgb = cv2.imread(str(tmp_path / "7s" / f"{f}.color.png"))[..., ::-1].astype(int)
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u]
+    Kd, Kc, T = rig.depth.matrix(), rig.color.matrix(), np.asarray(rig.T_color_depth)
+    X = np.column_stack([(u + 0.5 - Kd[0, 2]) / Kd[0, 0] * z, (v + 0.5 - Kd[1, 2]) / Kd[1, 1] * z, z])
+    Xc = X @ T[:3, :3].T + T[:3, 3]
+    uc = np.rint(Xc[:, 0] / Xc[:, 2] * Kc[0, 0] + Kc[0, 2] - 0.5).astype(int)
+    vc = np.rint(Xc[:, 1] / Xc[:, 2] * Kc[1, 1] + Kc[1, 2] - 0.5).astype(int)
+    ok = (uc >= 0) & (uc < 160) & (vc >= 0) & (vc < 120)
+    diff = np.abs(col_rgb[vc[ok], uc[ok]] - reg_rgb[v[ok], u[ok]]).max(axis=1)
+    assert np.mean(diff < 40) > 0.95  # same surface points (texture filtering and edges differ)
+    unregistered = np.abs(col_rgb[v[ok], u[ok]] - reg_rgb[v[ok], u[ok]]).max(axis=1)
+    assert np.mean(diff) < 0.5 * np.mean(unregistered)  # ignoring the rig would be clearly wrong
