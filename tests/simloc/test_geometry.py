@@ -1,5 +1,7 @@
 """Frame conventions: OpenCV/OpenGL conversion, rigid inverse, look_at, quaternions."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -55,6 +57,9 @@ def test_opencv_to_opengl_against_the_opengl_convention_written_out():
 
 def test_opengl_pose_projects_where_the_opencv_intrinsics_say():
     """pyrender's own projection of the converted pose lands on the OpenCV pixel u = fx X/Z + cx."""
+    # pyrender imports OpenGL: choose the platform first, as simloc.render.gl.configure_gl would,
+    # or later in-process renders in this test process find OpenGL set up for another one
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     pyrender = pytest.importorskip("pyrender")
     fx, fy, cx, cy, w, h = 500.0, 480.0, 330.0, 235.0, 640, 480
     cam = pyrender.IntrinsicsCamera(fx, fy, cx, cy, znear=0.05, zfar=100.0)

@@ -110,8 +110,8 @@ def test_resume_refuses_different_settings(tmp_path):
 
 @pytest.mark.parametrize("args,message", [
     (["--scene", "no-such-scene", "--frames", 10], r"unknown scene 'no-such-scene'; known scenes: .*room"),
-    (["--frames", 0], r"--frames must be positive, got 0"),
-    (["--frames", -5], r"--frames must be positive"),
+    (["--frames", 0], r"argument --frames: expected an integer in 1\.\.10000000, got 0"),
+    (["--frames", -5], r"argument --frames: expected an integer in 1\.\.10000000, got -5"),
     (["--frames", 4, "--sequences", 6], r"--frames 4 is fewer than the 6 sequences"),
     (["--frames", 10, "--sequences", 3, "--test-sequences", 3], r"--test-sequences must be between 1 and 2"),
     (["--frames", 10, "--shard", "3/2"], r"--shard must be I/N"),
