@@ -1,4 +1,4 @@
-"""Speed of the sensor models and of `simloc degrade` (issue 3, §4 and §7).
+"""Speed of the sensor models and of `simloc degrade` (issue 3, §4 and §7; issue 14 §1: 160x120 output).
 
     .venv/bin/python benchmarks/sensors.py [--repeats 60] [--frames 400] [--write BENCHMARKS.md]
 
@@ -70,6 +70,25 @@ def per_frame(repeats: int) -> list[tuple[str, float]]:
         ("kinect_v1 colour, default (moving camera)", lambda: kinect.color(rgb, ctx, np.random.default_rng(0))),
         ("kinect_v1 colour with jpeg_quality 90",
          lambda: get_sensor("kinect_v1", jpeg_quality=90).color(rgb, ctx, np.random.default_rng(0))),
+    ]
+    # 160x120 output (issue 14 §1): the model on its native 640x480 grid against the model run
+    # on 160x120 pixels (resample=off, the behaviour before)
+    from simloc.sensors.scale import sensor_scale
+
+    K160 = K_KINECT.copy()
+    K160[:2] /= 4
+    sc = sensor_scale(kinect, 160, 120)
+    kin_off = get_sensor("kinect_v1", resample="off")
+    ideal160 = room_view(K160, 120, 160)
+    ctx160n = FrameContext(K_depth=sc.native_K(K160))
+    ctx160 = FrameContext(K_depth=K160)
+    rows += [
+        ("160x120 output: kinect_v1 depth on 160x120 pixels (resample=off, before)",
+         lambda: kin_off.depth(ideal160, ctx160, np.random.default_rng(0))),
+        ("160x120 output: kinect_v1 depth on its 640x480 grid (replicate, simulate, pick: degrade)",
+         lambda: sc.depth_to_output(kinect.depth(sc.to_native(ideal160), ctx160n, np.random.default_rng(0)))),
+        ("160x120 output: kinect_v1 colour on its 640x480 grid, area-downsampled",
+         lambda: sc.color_to_output(kinect.color(rgb, ctx, np.random.default_rng(0)))),
     ]
     from simloc.format import encode_depth_mm, encode_png
 

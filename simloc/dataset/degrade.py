@@ -36,6 +36,7 @@ from simloc.format.atomic import temporary_path
 from simloc.format.manifest import read_manifest
 from simloc.sensors.base import FrameContext, frame_rng, get_sensor
 from simloc.sensors.kinect_v1 import DEGRADE_STREAM
+from simloc.sensors.scale import sensor_record, sensor_scale
 
 LINKED = ("color.png", "depth.ideal.png", "material.png")  # pose.txt goes last
 
@@ -122,10 +123,12 @@ def degrade_frames(task: tuple[int, int, int]) -> int:
             continue
         ideal = read_ideal_depth(sdir / f"{stem}.depth.ideal.png")
         flags = read_material(sdir / f"{stem}.material.png", ideal.shape)
-        ctx = FrameContext(K_depth=job.K_depth, material_flags=flags, T_world_cam=T,
+        sc = sensor_scale(sensor, ideal.shape[1], ideal.shape[0])  # the model runs at its native grid
+        ctx = FrameContext(K_depth=sc.native_K(job.K_depth), material_flags=sc.to_native(flags), T_world_cam=T,
                            T_world_cam_prev=T_prev, fps=job.fps, seed=job.seed, sequence=seq,
                            frame_index=index)
-        depth = sensor.depth(ideal, ctx, frame_rng(job.seed, seq, index, DEGRADE_STREAM))
+        depth = sc.depth_to_output(sensor.depth(sc.to_native(ideal), ctx,
+                                                frame_rng(job.seed, seq, index, DEGRADE_STREAM)))
         write_depth_png(ddir / f"{stem}.depth.png", depth)
         for suffix in LINKED:
             src = sdir / f"{stem}.{suffix}"
@@ -173,7 +176,7 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
     out_manifest = dict(manifest)
     out_manifest.update(
         simloc_version=simloc.__version__,
-        sensor={"name": sensor.name, "params": sensor.params()},
+        sensor=sensor_record(sensor, sensor_scale(sensor, rig.width, rig.height)),
         degraded_from=origin,
         complete=False,
     )
@@ -199,8 +202,8 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         tasks, _ = plan_chunks({s: frames[s] for s in seqs}, chunk,
                                lambda s, i: (dst / sequence_dir_name(s) / f"{frame_stem(i)}.pose.txt").is_file())
         total = sum(frames[s] for s in seqs)
-        job = DegradeJob(src, dst, sensor_name, sensor.params(), int(manifest["seed"]),
-                         rig.depth.matrix(), float(manifest.get("fps", 30.0)))
+        job = DegradeJob(src, dst, sensor_name, {**sensor.params(), "resample": sensor.resample},
+                         int(manifest["seed"]), rig.depth.matrix(), float(manifest.get("fps", 30.0)))
         todo = sum(b - a for _, a, b in tasks)
         bar = tqdm(total=total, initial=total - todo, unit="frame", desc="degrade", disable=not progress)
         try:

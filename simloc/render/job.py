@@ -40,6 +40,7 @@ from simloc.scene.build import build_scene
 from simloc.scene.library import resolve_scene
 from simloc.sensors import get_sensor
 from simloc.sensors.base import FrameContext, frame_rng
+from simloc.sensors.scale import sensor_record, sensor_scale
 
 CHUNK = 20  # frames per work unit
 MAX_FRAMES = 10_000_000  # per run; far beyond any dataset of this kind (7-Scenes has 43,000 frames)
@@ -119,11 +120,13 @@ def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, 
     from simloc.render.renderer import Renderer  # imports pyrender/OpenGL in this process only
 
     rig = CameraRig.from_json(rig_json)
+    sensor = get_sensor(sensor_name, **sensor_params)
+    scale = sensor_scale(sensor, width, height)  # renders at the sensor's native grid
     _W.update(
-        renderer=Renderer(geometry, width, height, gl=gl),
-        sensor=get_sensor(sensor_name, **sensor_params),
+        renderer=Renderer(geometry, scale.native_width, scale.native_height, gl=gl),
+        sensor=sensor, scale=scale,
         seed=seed, rig=rig, out=Path(out), fps=fps,
-        K_depth=rig.depth.matrix(), K_color=rig.color.matrix(),
+        K_depth=scale.native_K(rig.depth.matrix()), K_color=scale.native_K(rig.color.matrix()),
         T_depth_color=invert_rigid(np.asarray(rig.T_color_depth)),
     )
 
@@ -155,6 +158,9 @@ def _render_chunk(task) -> int:
                            frame_index=index, rgb=rgb if rig.registered else None, render_view=_render_view)
         depth = sensor.depth(depth_ideal, ctx, frame_rng(w["seed"], seq, index, 0))
         rgb = sensor.color(rgb, ctx, frame_rng(w["seed"], seq, index, 1))
+        sc = w["scale"]
+        rgb, depth, depth_ideal = sc.color_to_output(rgb), sc.depth_to_output(depth), sc.pick(depth_ideal)
+        flags = None if flags is None else sc.pick(flags)
         write_frame(w["out"], seq, index, rgb, depth, depth_ideal, flags, T)
         done += 1
     return done
@@ -174,7 +180,7 @@ def _identity(cfg: RenderConfig, spec, plans, rig, sensor) -> dict:
     return {
         "scene": spec.name,
         "scene_digest": _scene_digest(spec),
-        "sensor": {"name": sensor.name, "params": sensor.params()},
+        "sensor": sensor_record(sensor, sensor_scale(sensor, cfg.width, cfg.height)),
         "seed": cfg.seed,
         "width": cfg.width,
         "height": cfg.height,

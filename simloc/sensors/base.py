@@ -55,6 +55,11 @@ class SensorModel:
     """
 
     name = "base"
+    # The physical sensor's pixel grid (W, H) its pixel-sized effects are defined on; None for a
+    # resolution-free model. See simloc.sensors.scale: the model runs on that grid, then its
+    # output is resampled to the dataset's size by `resample` ("nearest", "median" or "off").
+    native_size: tuple[int, int] | None = None
+    resample: str = "nearest"
 
     def params(self) -> dict:
         return {}
@@ -74,13 +79,21 @@ SENSORS: Registry[type[SensorModel]] = Registry("sensor")
 def get_sensor(name: str, **params) -> SensorModel:
     """Instantiate the sensor model registered as `name` with `params`.
 
+    `resample` (every sensor): how a model with a native pixel grid meets another output size,
+    "nearest" (default), "median" or "off" (see simloc.sensors.scale).
     Raises UnknownNameError listing the known sensors, or ValueError for a bad parameter.
     """
     cls = SENSORS.get(name)
+    params = dict(params)
+    resample = params.pop("resample", "nearest")
+    if resample not in ("nearest", "median", "off"):
+        raise ParameterError(f"sensor {name!r}: resample must be nearest, median or off, got {resample!r}")
     try:
-        return cls(**params)
+        sensor = cls(**params)
     except TypeError as e:
         raise ParameterError(f"sensor {name!r}: bad parameters {params} ({e})") from None
+    sensor.resample = resample
+    return sensor
 
 
 def sensor_names() -> list[str]:

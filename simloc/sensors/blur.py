@@ -35,6 +35,7 @@ class BlurSensor(SensorModel):
     """Ideal depth (working range applied), then a `kernel` x `kernel` box convolution (11 by default)."""
 
     name = "blur11"
+    native_size = (640, 480)  # pixel sizes are on the physical 640x480 grid (simloc.sensors.scale)
 
     def __init__(self, kernel: int = 11, min_depth: float = 0.8, max_depth: float = 4.0):
         self.kernel = int(kernel)

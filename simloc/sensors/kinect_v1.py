@@ -391,6 +391,7 @@ class KinectV1Sensor(SensorModel):
     and ColorParams; `off` lists effects to switch off (depth and colour names)."""
 
     name = "kinect_v1"
+    native_size = (640, 480)  # pixel sizes are on the physical 640x480 grid (simloc.sensors.scale)
 
     def __init__(self, **kwargs):
         self.depth_params, self.color_params = _split_params(kwargs)

@@ -68,6 +68,7 @@ class StereoSensor(SensorModel):
     """Depth from a rendered rectified stereo pair through StereoSGBM (see module docstring)."""
 
     name = "stereo"
+    native_size = (640, 480)  # pixel sizes are on the physical 640x480 grid (simloc.sensors.scale)
 
     def __init__(self, **params):
         try:

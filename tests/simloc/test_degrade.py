@@ -83,6 +83,7 @@ def test_degrade_writes_a_complete_dataset(tmp_path):
     assert m["sensor"]["params"]["noise_scale"] == 1.5
     assert set(m["sensor"]["params"]["off"]) == {"vignetting", "grazing"}
     assert m["degraded_from"]["sensor"] == {"name": "ideal", "params": {}}
+    assert m["sensor"]["resolution"]["factor"] == 4 and m["sensor"]["resolution"]["depth_resample"] == "nearest"
     assert m["seed"] == 3 and m["frames_per_sequence"] == {"1": 5, "2": 5}
     for name in ("camera.json", "TrainSplit.txt", "TestSplit.txt"):
         assert (dst / name).read_bytes() == (src / name).read_bytes()
@@ -97,7 +98,8 @@ def test_degrade_writes_a_complete_dataset(tmp_path):
             depth = read_depth_png(dst / sequence_dir_name(s) / f"{stem}.depth.png")
             assert depth.shape == ideal.shape
             assert (depth[14:16, 14:26] == 0).all()  # IR-absorbing material (edges shift laterally)
-            assert (depth[:, -8:] == 0).all()
+            # the 8 dead columns of the physical 640-wide sensor: 2 at 160 px (simloc.sensors.scale)
+            assert (depth[:, -2:] == 0).all() and (depth[:, -3] > 0).any()
             valid = depth > 0
             assert 0.5 < valid.mean() < 1.0
             err = np.abs(depth - ideal)[valid]
