@@ -198,11 +198,15 @@ def cmd_eval(a) -> int:
 
     m = evaluate(EvalConfig(data=a.data, checkpoint=a.checkpoint, split=a.split, out=a.out,
                             device=a.device, batch_size=a.batch_size, workers=a.workers,
-                            max_frames=a.max_frames, progress=not a.no_progress))
+                            max_frames=a.max_frames, progress=not a.no_progress,
+                            refine=a.refine, map=a.map))
     keys = ["frames", "median_translation_m", "median_rotation_deg", "mean_translation_m",
             "mean_rotation_deg", "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg",
             "baseline_mean_position_median_translation_m", "checkpoint_kind",
             "model_selection_on_test", "pretrained_used"]
+    if a.refine:
+        keys += ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
+                 "refine_converged"]
     print(json.dumps({k: m[k] for k in keys}, indent=2))
     return 0
 
@@ -223,11 +227,23 @@ def cmd_predict(a) -> int:
     from fusionloc.data.poses import pose_to_tq
     from fusionloc.evaluation.predict import predict_files
 
-    T = predict_files(a.checkpoint, a.color, a.depth, a.camera, a.device)
+    extra = {}
+    if a.refine:
+        from fusionloc.evaluation.predict import predict_and_refine_files
+
+        T_reg, r = predict_and_refine_files(a.checkpoint, a.color, a.depth, a.camera, a.device, a.refine, a.map)
+        T = r.T_world_cam
+        extra = {"T_world_cam_regressed": T_reg.tolist(), "refine_fitness": r.fitness,
+                 "refine_converged": r.converged}
+    else:
+        T = predict_files(a.checkpoint, a.color, a.depth, a.camera, a.device)
     t, q = pose_to_tq(T)
     if a.json:
-        print(json.dumps({"T_world_cam": T.tolist(), "t": t.tolist(), "q_wxyz": q.tolist()}))
+        print(json.dumps({"T_world_cam": T.tolist(), "t": t.tolist(), "q_wxyz": q.tolist(), **extra}))
         return 0
+    if extra:
+        print(f"ICP: fitness {extra['refine_fitness']:.3f}, converged: {extra['refine_converged']} "
+              "(not converged: the regressed pose)")
     print("T_world_cam (camera-to-world):")
     print(np.array2string(T, precision=6, suppress_small=True))
     print("t (m):", " ".join(f"{v:.6f}" for v in t))
@@ -317,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=numeric(int, 0), default=2)
     e.add_argument("--max-frames", type=numeric(int, 1), default=None)
     e.add_argument("--no-progress", action="store_true")
+    e.add_argument("--refine", choices=["icp"], default=None,
+                   help="refine each pose by point-to-plane ICP of the frame's depth against --map")
+    e.add_argument("--map", default=None, metavar="MAP.ply",
+                   help="scene mesh or point cloud for --refine (default: built from the training frames)")
     e.set_defaults(_run=cmd_eval)
 
     r = sub.add_parser("report", help="Table II from eval/run folders", formatter_class=fmt)
@@ -333,6 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="default: the training data's camera stored in the checkpoint")
     pr.add_argument("--device", default="cpu")
     pr.add_argument("--json", action="store_true", help="print one JSON object")
+    pr.add_argument("--refine", choices=["icp"], default=None, help="refine the pose by ICP against --map")
+    pr.add_argument("--map", default=None, metavar="MAP.ply", help="scene mesh or point cloud for --refine")
     pr.set_defaults(_run=cmd_predict)
 
     pc = sub.add_parser("protocol", help="train + eval every model on every scene, then report",

@@ -20,6 +20,7 @@ from fusionloc.data.reader import SevenScenesReader
 from fusionloc.evaluation.inference import predict_dataset, resolve_device
 from fusionloc.evaluation.metrics import summarize_errors, translation_error
 from fusionloc.evaluation.plots import plot_error_cdf, plot_errors_along, plot_trajectories
+from fusionloc.evaluation.refine import refine_eval
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
 from simloc.format import atomic_write_json, atomic_write_text
 
@@ -40,6 +41,8 @@ class EvalConfig:
     workers: int = 2
     max_frames: int | None = None
     progress: bool = True
+    refine: str | None = None  # "icp": refine each pose against a map (fusionloc.evaluation.refine)
+    map: str | None = None  # the map for --refine (mesh or point cloud); None: built from training frames
 
 
 def dataset_info(root: Path) -> dict:
@@ -89,16 +92,20 @@ def evaluate(cfg: EvalConfig) -> dict:
     out.mkdir(parents=True, exist_ok=True)
 
     refs = [reader.frames[i] for i in res["index"]]
+    extra_cols, extra_rows, extra_metrics = [], [[] for _ in refs], {}
+    if cfg.refine:
+        extra_cols, extra_rows, extra_metrics = refine_eval(cfg.refine, cfg.map, root, reader, res, out,
+                                                            ckpt["model"], cfg.progress)
     seqs = np.array([r.sequence for r in refs])
     fidx = np.array([r.index for r in refs])
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(PRED_COLUMNS)
+    w.writerow(PRED_COLUMNS + extra_cols)
     for k, ref in enumerate(refs):
         w.writerow([ref.name, ref.sequence, ref.index,
                     *(f"{v:.6f}" for v in res["t_pred"][k]), *(f"{v:.6f}" for v in res["q_pred"][k]),
                     *(f"{v:.6f}" for v in res["t_true"][k]), *(f"{v:.6f}" for v in res["q_true"][k]),
-                    f"{res['t_err_m'][k]:.6f}", f"{res['r_err_deg'][k]:.4f}"])
+                    f"{res['t_err_m'][k]:.6f}", f"{res['r_err_deg'][k]:.4f}", *extra_rows[k]])
     with naming_path(out / "predictions.csv"):
         atomic_write_text(out / "predictions.csv", buf.getvalue())
 
@@ -113,6 +120,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         "split": cfg.split,
         "dataset": dataset_info(root),
         "model_config": ckpt["model_config"],
+        **extra_metrics,
     })
     with naming_path(out / "metrics.json"):
         atomic_write_json(out / "metrics.json", metrics)

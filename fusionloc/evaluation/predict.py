@@ -15,6 +15,7 @@ from fusionloc.data.dataset import decode_frame, make_sample
 from fusionloc.data.poses import qexp, tq_to_pose
 from fusionloc.errors import ConfigError
 from fusionloc.evaluation.inference import resolve_device
+from fusionloc.evaluation.refine import REFINE_METHODS, IcpConfig, PointMap, refine_pose
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
 from simloc.format import (
     CameraRig,
@@ -83,7 +84,10 @@ class Predictor:
 def predict_files(checkpoint: str, color: str | None, depth: str | None,
                   camera: str | None = None, device: str = "cpu") -> np.ndarray:
     """T_world_cam (4, 4) of the frame in the given PNG files."""
-    p = Predictor.load(checkpoint, camera, device)
+    return _predict_files_with(Predictor.load(checkpoint, camera, device), color, depth, camera)
+
+
+def _predict_files_with(p: Predictor, color: str | None, depth: str | None, camera: str | None) -> np.ndarray:
     needs = set(p.model.inputs)
     if "image" in needs and not color:
         raise ConfigError(f"model {p.ckpt['model']!r} needs --color")
@@ -95,3 +99,18 @@ def predict_files(checkpoint: str, color: str | None, depth: str | None,
         d = read_depth_png(depth, scale=p.rig.depth_scale)
     check_frame_size(p.rig, c, d, color, depth, camera)
     return p.predict(c, d)
+
+
+def predict_and_refine_files(checkpoint: str, color: str | None, depth: str | None, camera: str | None,
+                             device: str, refine: str, map_path: str | None):
+    """`fusionloc predict --refine icp --map MAP`: (regressed T_world_cam, IcpResult)."""
+    if refine not in REFINE_METHODS:
+        raise ConfigError(f"--refine {refine!r}: expected one of {', '.join(REFINE_METHODS)}")
+    if not map_path:
+        raise ConfigError("--refine icp needs --map MAP.ply (a mesh or point cloud of the scene)")
+    if not depth:
+        raise ConfigError("--refine icp needs --depth (the frame's depth is aligned to the map)")
+    p = Predictor.load(checkpoint, camera, device)
+    T = _predict_files_with(p, color, depth, camera)
+    d = read_depth_png(depth, scale=p.rig.depth_scale)
+    return T, refine_pose(PointMap.from_file(map_path, IcpConfig()), d, p.rig.depth, T)
