@@ -2,12 +2,13 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/refine.py [--data DIR] [--frames 40] [--offset 0.26]
 
-On the test frames of a 640x480 simloc dataset (default: renders `room`, 3 x 150 frames,
-kinect_v1, into a temporary folder), one core (the process pinned, Open3D/OpenMP and torch at
-one thread): the ICP time per frame (median CPU and wall time) against a map built once from
-the training frames (`fusionloc eval --refine icp` without --map), started from the exact
-pose perturbed by --offset metres and 3 degrees (a regressor's error); and, in the same run,
-the forward time of pointnet_pose and fusionloc (resnet34, 224 px, 1024 points) at batch 1.
+On the test frames of a 640x480 simloc dataset (default: renders `room`, 2 x 600 frames, kinect_v1,
+into a temporary folder; long sequences loop the room, so the map covers the test views), one core
+(the process pinned, Open3D/OpenMP and torch at one thread): the ICP time per frame (median CPU and
+wall time) against a map built once from the training frames (`fusionloc eval --refine icp` without
+--map), started from the exact pose perturbed by --offset metres and 3 degrees (a regressor's
+error); and, in the same run, the forward time of pointnet_pose and fusionloc (resnet34, 224 px,
+1024 points) at batch 1.
 """
 
 from __future__ import annotations
@@ -79,8 +80,8 @@ def main() -> int:
     if data is None:
         tmp = tempfile.TemporaryDirectory(prefix="refine-bench-")
         data = str(Path(tmp.name) / "room")
-        subprocess.run([sys.executable, "-m", "simloc", "render", "--scene", "room", "--frames", "450",
-                        "--sequences", "3", "--test-sequences", "1", "--sensor", "kinect_v1", "--out", data,
+        subprocess.run([sys.executable, "-m", "simloc", "render", "--scene", "room", "--frames", "1200",
+                        "--sequences", "2", "--test-sequences", "1", "--sensor", "kinect_v1", "--out", data,
                         "--workers", "2", "--no-progress"], check=True,
                        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     cfg = IcpConfig()

@@ -286,12 +286,25 @@ def add_study_parser(sub, formatter_class) -> None:
     study_doc = study_module.__doc__.split("\n\n")[0]
     s = sub.add_parser("study", help="depth-quality study: train and evaluate models under depth conditions",
                        formatter_class=formatter_class, description=study_doc)
-    s.add_argument("--data", required=True, help="a simloc dataset (its depth.ideal.png is degraded)")
+    s.add_argument("--data", default=None, help="a simloc dataset (its depth.ideal.png is degraded); "
+                   "required unless --collect")
     s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
     s.add_argument("--depth", default=study_module.DEFAULT_DEPTH,
-                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]")
+                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]; a dose axis: "
+                        "kinect_v1@0,0.5,1,2,4,8")
+    s.add_argument("--labels", default="exact",
+                   help="training labels: exact and/or drift:<N>cm,<M>deg (smooth drift along each training "
+                        "sequence; evaluated against exact poses), e.g. exact,drift:5cm,2deg")
+    s.add_argument("--reference", default="ideal",
+                   help="depth condition the others are compared with (paired by seed) in results.md")
+    s.add_argument("--refine", choices=["icp"], default=None,
+                   help="also report the errors after point-to-plane ICP against a map of the training frames")
     s.add_argument("--seeds", type=numeric(int, 1), default=1,
-                   help="training seeds per cell (mean and spread reported)")
+                   help="training seeds per cell (mean and 95%% CI reported)")
+    s.add_argument("--shard", default=None, metavar="I/N",
+                   help="run only every N-th cell starting at the I-th (a cluster job array); then --collect")
+    s.add_argument("--collect", default=None, metavar="OUT",
+                   help="write results.csv/md/png of study folder OUT from its finished cells, and stop")
     s.add_argument("--out", default="runs/study")
     s.add_argument("--degrade-workers", type=numeric(int, 0), default=2,
                    help="processes making each condition's dataset")
@@ -299,13 +312,23 @@ def add_study_parser(sub, formatter_class) -> None:
     s.set_defaults(_run=cmd_study)
 
 
-
 def cmd_study(a) -> int:
+    if a.collect:
+        path = study_module.collect_study(a.collect)
+        print((path.parent / "results.md").read_text(), end="")
+        print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
+        return 0
+    if not a.data:
+        raise FusionlocError("fusionloc study: --data DIR is required (or --collect OUT)")
     base = train_config_from_args(a)
     models = [m.strip() for m in a.models.split(",") if m.strip()]
     conditions = study_module.split_conditions(a.depth)
     path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
-                                  workers_degrade=a.degrade_workers)
+                                  workers_degrade=a.degrade_workers, labels=a.labels,
+                                  reference=a.reference, refine=a.refine, shard=a.shard)
+    if a.shard and study_module.parse_shard(a.shard)[1] > 1:
+        print(f"shard {a.shard} done; when every shard is, run: fusionloc study --collect {a.out}")
+        return 0
     print((path.parent / "results.md").read_text(), end="")
     print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
     return 0

@@ -3,19 +3,23 @@
 For each depth condition the dataset is made once from the source dataset's ideal depth
 (`simloc degrade`, or `simloc render --sensor stereo` with the source's own settings, so
 poses and colour are the same), then every model is trained on the same budget and seed(s)
-and evaluated on the test split: one row per (model, condition, seed) in results.csv,
-a table in results.md, a plot in results.png. Finished cells are kept when a killed study
-is run again.
+and evaluated on the test split: one row per (model, condition, labels, seed) in results.csv,
+tables with 95 % confidence intervals and paired differences to `--reference` in results.md,
+a plot in results.png (fusionloc.experiments.study_results). Finished cells are kept when a
+killed study is run again; `--shard I/N` runs every N-th cell (a Slurm job array) and
+`--collect OUT` writes the tables from the finished cells.
 
 Conditions: `NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near]`, e.g. `ideal`,
-`kinect_v1@2`, `kinect_v1@1:shadows=off`, `blur11`, `stereo`.
+`kinect_v1@2`, `kinect_v1@1:shadows=off`, `blur11`, `stereo`; a dose axis
+`kinect_v1@0,0.5,1,2,4,8`. Labels (`--labels exact,drift:5cm,2deg`): training poses exact or
+drifting smoothly (fusionloc.experiments.labels); the test poses are always exact.
+`--refine icp` adds the errors after ICP against a map of each condition's training frames.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
-import csv
-import io
 import json
 import logging
 import re
@@ -28,11 +32,14 @@ import numpy as np
 
 from fusionloc.data.checks import check_output_dir
 from fusionloc.errors import FusionlocError
+from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+from fusionloc.evaluation.refine import IcpConfig, load_or_build_map
+from fusionloc.experiments.labels import LabelCondition, make_label_dataset, parse_labels
 from fusionloc.experiments.runs import check_models, train_and_evaluate
+from fusionloc.experiments.study_results import METRIC_KEYS, REFINED_KEYS, collect_rows, write_results
 from fusionloc.training.train import TrainConfig
 from simloc.format import (
     atomic_write_json,
-    atomic_write_text,
     list_sequence_frames,
     read_depth_png,
     sequence_dir_name,
@@ -40,12 +47,6 @@ from simloc.format import (
 )
 
 log = logging.getLogger("fusionloc.experiments.study")
-
-METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
-               "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg"]
-RESULT_COLUMNS = ["model", "depth", "seed", *METRIC_KEYS, "valid_depth", "mean_position_baseline_m", "frames_test",
-                  "run"]
-
 
 class StudyError(FusionlocError, ValueError):
     pass
@@ -134,9 +135,40 @@ def valid_depth_fraction(root: Path, split: str = "test", samples: int = 30) -> 
     return float(np.mean([(read_depth_png(frames[i]) > 0).mean() for i in pick]))
 
 
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """'2/8' -> (2, 8); None -> (1, 1)."""
+    if not text:
+        return 1, 1
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not m or not 1 <= int(m.group(1)) <= int(m.group(2)):
+        raise StudyError(f"--shard {text!r}: expected I/N with 1 <= I <= N (e.g. 3/8)")
+    return int(m.group(1)), int(m.group(2))
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """An exclusive lock on `path` (shards of one study make each dataset once)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        try:
+            import fcntl
+
+            fcntl.flock(f, fcntl.LOCK_EX)
+        except (ImportError, OSError):  # no flock here: shards must then not share datasets
+            pass
+        yield
+
+
+def _cell_dir(out: Path, cond: DepthCondition, lab: LabelCondition, model: str, seed: int) -> Path:
+    name = cond.slug if lab.exact else f"{cond.slug}__labels_{lab.slug}"
+    return out / "runs" / name / model / f"seed{seed}"
+
+
 def run_study(data: str | Path, models: list[str], conditions: list[str], base: TrainConfig, seeds: int = 1,
-              out: str | Path = "runs/study", workers_degrade: int = 2) -> Path:
-    """Run (or continue) a study; returns the path of results.csv."""
+              out: str | Path = "runs/study", workers_degrade: int = 2, labels: str = "exact",
+              reference: str | None = "ideal", refine: str | None = None, shard: str | None = None) -> Path:
+    """Run (or continue) a study, or with `shard` 'I/N' its I-th share of the cells; returns the
+    path of results.csv (written when the study is not sharded; see `collect_study`)."""
     src = Path(data)
     if not (src / "manifest.json").is_file():
         raise StudyError(f"{src}: not a simloc dataset (no manifest.json); a study degrades its ideal depth")
@@ -145,99 +177,80 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     check_models(models)
     if not conditions:
         raise StudyError("--depth: no depth condition given")
+    if refine not in (None, "icp"):
+        raise StudyError(f"--refine {refine!r}: expected icp")
     conds = [parse_condition(c) for c in conditions]
     if len({c.slug for c in conds}) != len(conds):
         raise StudyError("depth conditions repeat")
+    if reference is not None and reference not in conditions:
+        reference = None if reference == "ideal" else reference
+        if reference is not None:
+            raise StudyError(f"--reference {reference!r} is not one of the --depth conditions {conditions}")
+    labs = parse_labels(labels)
+    i_shard, n_shard = parse_shard(shard)
     check_output_dir(out)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "study.json", {"data": str(src.resolve()), "models": models, "depth": conditions,
-                                           "seeds": seeds, "train": base.to_dict()})
-    rows = []
-    for cond in conds:
-        ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade)
-        valid = valid_depth_fraction(ds)
-        for model in models:
-            for seed in range(seeds):
-                run = out / "runs" / cond.slug / model / f"seed{seed}"
-                cfg = copy.deepcopy(base)
-                cfg.seed = base.seed + seed
-                metrics = train_and_evaluate(ds, model, cfg, run)
-                rows.append({"model": model, "depth": cond.label, "seed": cfg.seed,
-                             **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
-                             "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
-                             "frames_test": metrics.get("frames"), "run": str(run.relative_to(out))})
-                write_results(rows, out, conditions, models)
+                                           "labels": [lab.label for lab in labs], "reference": reference,
+                                           "refine": refine, "seeds": seeds, "train": base.to_dict()})
+    cells = [(c, lab, m, s) for c in conds for lab in labs for m in models for s in range(seeds)]
+    mine = [cell for k, cell in enumerate(cells) if k % n_shard == i_shard - 1]
+    datasets: dict = {}
+    for cond, lab, model, seed in mine:
+        key = (cond.slug, lab.slug)
+        if key not in datasets:
+            with _locked(out / "datasets" / f".{cond.slug}.lock"):
+                ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade)
+                ds = make_label_dataset(ds, lab, out / "datasets" / f"{cond.slug}__labels_{lab.slug}", base.seed)
+                icp_map = None
+                if refine:
+                    icp_map = ds.parent / f"{ds.name}.icp_map.ply"
+                    if not icp_map.is_file():
+                        load_or_build_map(None, ds, IcpConfig(), None, base.progress).save(icp_map)
+            datasets[key] = (ds, valid_depth_fraction(ds), icp_map)
+        ds, valid, icp_map = datasets[key]
+        run = _cell_dir(out, cond, lab, model, seed)
+        cfg = copy.deepcopy(base)
+        cfg.seed = base.seed + seed
+        metrics = train_and_evaluate(ds, model, cfg, run)
+        row = {"model": model, "depth": cond.label, "labels": lab.label, "seed": cfg.seed,
+               **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
+               "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
+               "frames_test": metrics.get("frames"), "run": str(run.relative_to(out))}
+        if refine:
+            ev = run / "eval_test_icp"
+            if (ev / "metrics.json").is_file():
+                refined = json.loads((ev / "metrics.json").read_text())
+            else:
+                refined = evaluate(EvalConfig(data=str(ds), checkpoint=str(run / "best.pt"), split="test",
+                                              out=str(ev), device=base.device, workers=base.workers,
+                                              progress=base.progress, refine=refine, map=str(icp_map)))
+            row.update({k: refined[k] for k in REFINED_KEYS})
+        atomic_write_json(run / "row.json", row)
+        if n_shard == 1:
+            write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
+    if n_shard == 1:
+        write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
     return out / "results.csv"
 
 
-def write_results(rows: list[dict], out: Path, conditions: list[str], models: list[str]) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(out / "results.csv", buf.getvalue())
-    atomic_write_text(out / "results.md", results_table(rows, conditions, models))
-    plot_results(rows, conditions, models, out / "results.png")
-
-
-def _agg(rows, model, cond, key):
-    v = np.array([r[key] for r in rows if r["model"] == model and r["depth"] == cond], float)
-    return (float(v.mean()), float(v.std()), len(v)) if len(v) else (np.nan, np.nan, 0)
-
-
-def results_table(rows: list[dict], conditions: list[str], models: list[str]) -> str:
-    lines = ["| depth | valid depth | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
-    for c in conditions:
-        valid = next((r["valid_depth"] for r in rows if r["depth"] == c), np.nan)
-        cells = []
-        for m in models:
-            t, ts, n = _agg(rows, m, c, "median_translation_m")
-            r, rs, _ = _agg(rows, m, c, "median_rotation_deg")
-            if n == 0:
-                cells.append("-")
-            elif n == 1:
-                cells.append(f"{t:.2f} m, {r:.1f}°")
-            else:
-                cells.append(f"{t:.2f} ± {ts:.2f} m, {r:.1f} ± {rs:.1f}° (n={n})")
-        shown = "-" if not np.isfinite(valid) else f"{100 * valid:.0f} %"
-        lines.append(f"| {c} | {shown} | " + " | ".join(cells) + " |")
-    base = next((r["mean_position_baseline_m"] for r in rows), None)
-    if base is not None:
-        lines.append("")
-        lines.append(f"Median test translation error of always predicting the mean training position: {base:.2f} m.")
-    return "\n".join(lines) + "\n"
-
-
-def plot_results(rows: list[dict], conditions: list[str], models: list[str], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-    x = np.arange(len(conditions))
-    for m in models:
-        for k, key, unit in ((0, "median_translation_m", "m"), (1, "median_rotation_deg", "deg")):
-            stats = [_agg(rows, m, c, key) for c in conditions]
-            mean = np.array([s[0] for s in stats])
-            std = np.array([s[1] for s in stats])
-            ax[k].errorbar(x, mean, yerr=std, marker="o", capsize=3, label=m)
-            ax[k].set_ylabel(f"median {key.split('_')[1]} error ({unit})")
-    base = next((r["mean_position_baseline_m"] for r in rows), None)
-    if base is not None:
-        ax[0].axhline(base, color="0.5", ls="--", lw=1, label="mean-position baseline")
-    for a in ax:
-        a.set_xticks(x, conditions, rotation=30, ha="right")
-        a.grid(alpha=0.3)
-        a.set_xlabel("depth condition")
-    ax[0].legend()
-    fig.suptitle("localisation error against depth quality")
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(path)
+def collect_study(out: str | Path) -> Path:
+    """`fusionloc study --collect OUT`: the tables and plot from every finished cell of OUT."""
+    out = Path(out)
+    spec = out / "study.json"
+    if not spec.is_file():
+        raise StudyError(f"--collect {out}: no study.json (not a study folder)")
+    st = json.loads(spec.read_text())
+    rows = collect_rows(out)
+    if not rows:
+        raise StudyError(f"--collect {out}: no finished cell (runs/**/row.json) yet")
+    labels = st.get("labels", ["exact"])
+    expected = len(st["depth"]) * len(labels) * len(st["models"]) * int(st["seeds"])
+    if len(rows) < expected:
+        log.warning("%s: %d of %d cells finished; the tables show those", out, len(rows), expected)
+    write_results(out, rows, st["depth"], st["models"], labels, st.get("reference"))
+    return out / "results.csv"
 
 
 DEFAULT_DEPTH = "ideal,kinect_v1@0.5,kinect_v1@1,kinect_v1@2,kinect_v1@4,blur11,stereo"
@@ -246,9 +259,9 @@ DEFAULT_DEPTH = "ideal,kinect_v1@0.5,kinect_v1@1,kinect_v1@2,kinect_v1@4,blur11,
 def split_conditions(text: str) -> list[str]:
     """'ideal,kinect_v1@1:shadows=off,grazing=off,near,blur11' -> conditions. Commas also separate
     a condition's effect list, so a token starts a new condition only when it begins with a sensor
-    name; anything else ('grazing=off', 'near') continues the previous one."""
-    import re
-
+    name; a bare number after a plain NAME@SCALE is the next dose of that sensor ('kinect_v1@0,0.5,1'
+    -> kinect_v1@0, kinect_v1@0.5, kinect_v1@1); anything else ('grazing=off', 'near') continues the
+    previous condition."""
     from simloc.sensors import sensor_names
 
     names = set(sensor_names())
@@ -256,7 +269,9 @@ def split_conditions(text: str) -> list[str]:
     for tok in (t.strip() for t in text.split(",")):
         if not tok:
             continue
-        if out and re.split(r"[@:]", tok, maxsplit=1)[0] not in names:
+        if out and re.fullmatch(r"[0-9]*\.?[0-9]+", tok) and re.fullmatch(r"[A-Za-z0-9_]+@[0-9.]+", out[-1]):
+            out.append(f"{out[-1].split('@')[0]}@{tok}")  # a dose axis: kinect_v1@0,0.5,1,2
+        elif out and re.split(r"[@:]", tok, maxsplit=1)[0] not in names:
             out[-1] += "," + tok
         else:
             out.append(tok)

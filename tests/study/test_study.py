@@ -2,9 +2,11 @@
 the condition grammar."""
 
 import csv
+import json
 import shutil
 import warnings
 
+import numpy as np
 import pytest
 
 from fusionloc.commands.cli import main
@@ -88,3 +90,85 @@ def test_study_needs_a_simloc_dataset(tmp_path, capsys):
     assert main(["study", "--data", str(tmp_path / "d"), "--depth", "ideal", "--out", str(tmp_path / "o"),
                  *TINY]) == 2
     assert "not a simloc dataset" in capsys.readouterr().err
+
+
+def test_dose_axis_expands_and_named_conditions_stay():
+    from fusionloc.experiments.study import split_conditions
+    from fusionloc.experiments.study_results import dose_of
+
+    conds = split_conditions("ideal,kinect_v1@0,0.5,1,2,4,8,kinect_v1@1:shadows=off,grazing=off,stereo")
+    assert conds == ["ideal", "kinect_v1@0", "kinect_v1@0.5", "kinect_v1@1", "kinect_v1@2", "kinect_v1@4",
+                     "kinect_v1@8", "kinect_v1@1:shadows=off,grazing=off", "stereo"]
+    assert [dose_of(c) for c in conds[1:3]] == [("kinect_v1", 0.0), ("kinect_v1", 0.5)]
+    assert dose_of("ideal") is None and dose_of("kinect_v1@1:shadows=off,grazing=off") is None
+
+
+def test_confidence_interval_and_paired_difference():
+    from fusionloc.experiments.study_results import mean_ci, paired_difference
+
+    m, h, n = mean_ci([1.0, 2.0, 3.0])
+    assert (m, n) == (2.0, 3) and h == pytest.approx(4.302653 / 3 ** 0.5, rel=1e-5)  # t(0.975, 2) s / sqrt(n)
+    assert mean_ci([5.0])[2] == 1 and mean_ci([])[2] == 0
+    # seeds differ a lot, the condition adds exactly 0.1 m to each: paired, the interval is 0.1 +- 0
+    base = {0: 0.3, 1: 0.9, 2: 0.5}
+    rows = [{"model": "m", "depth": d, "labels": "exact", "seed": s, "median_translation_m": v + add}
+            for d, add in (("ideal", 0.0), ("kinect_v1@4", 0.1)) for s, v in base.items()]
+    rows.append({"model": "m", "depth": "kinect_v1@4", "labels": "exact", "seed": 7, "median_translation_m": 9.0})
+    d, h, n = paired_difference(rows, "m", "kinect_v1@4", "ideal", "exact", "median_translation_m")
+    assert n == 3 and d == pytest.approx(0.1) and h == pytest.approx(0.0, abs=1e-9)  # seed 7 has no pair
+
+
+def test_label_drift_is_smooth_has_the_asked_size_and_leaves_test_poses_exact(tmp_path):
+    from fusionloc.data.testing import tour_poses, write_box_dataset
+    from fusionloc.errors import ConfigError
+    from fusionloc.experiments.labels import drift_poses, make_label_dataset, parse_labels
+    from simloc.format import read_pose
+
+    labs = parse_labels("exact,drift:5cm,2deg")
+    assert [lab.label for lab in labs] == ["exact", "drift:5cm,2deg"]
+    assert (labs[1].drift_m, labs[1].drift_deg) == (0.05, 2.0)
+    with pytest.raises(ConfigError, match="drift"):
+        parse_labels("drift:5")
+    T = tour_poses(400, np.random.default_rng(0))
+    D = drift_poses(T, 0.05, 2.0, seed=0, sequence=1)
+    e = np.linalg.norm(D[:, :3, 3] - T[:, :3, 3], axis=1)
+    R = np.einsum("nij,nkj->nik", D[:, :3, :3], T[:, :3, :3])
+    ang = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert np.median(e) == pytest.approx(0.05, rel=1e-6) and np.median(ang) == pytest.approx(2.0, rel=1e-3)
+    step = np.linalg.norm(np.diff(D[:, :3, 3] - T[:, :3, 3], axis=0), axis=1)
+    assert step.max() < 0.1 * np.median(e) * 4  # drift, not jitter: a frame moves it by well under its size
+    assert np.array_equal(drift_poses(T, 0.05, 2.0, 0, 1), D)  # seeded
+    src = write_box_dataset(tmp_path / "box", frames=6, seed=2)
+    (src / "manifest.json").write_text('{"complete": true, "scene": "box"}')
+    out = make_label_dataset(src, labs[1], tmp_path / "drift", seed=0)
+    for s, moved in ((1, True), (2, True), (3, False)):
+        a = read_pose(src / f"seq-{s:02d}" / "frame-000002.pose.txt")
+        b = read_pose(out / f"seq-{s:02d}" / "frame-000002.pose.txt")
+        assert (not np.allclose(a, b)) == moved
+    assert (out / "seq-03" / "frame-000002.depth.png").read_bytes() == \
+        (src / "seq-03" / "frame-000002.depth.png").read_bytes()
+
+
+def test_sharded_study_with_labels_and_refine_collects_every_cell(small_dataset, tmp_path):
+    out = tmp_path / "sh"
+    args = ["study", "--data", str(small_dataset), "--models", "pointnet_pose", "--depth", "ideal,kinect_v1@2",
+            "--labels", "exact,drift:5cm,2deg", "--seeds", "2", "--refine", "icp", "--out", str(out), *TINY]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(args + ["--shard", "1/3"]) == 0
+        assert not (out / "results.csv").exists()  # a shard writes its cells only
+        assert main(args + ["--shard", "2/3"]) == 0
+        assert main(args + ["--shard", "3/3"]) == 0
+        assert main(["study", "--collect", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 * 2 * 2  # depth x labels x seeds
+    assert {(r["depth"], r["labels"], r["seed"]) for r in rows} == {
+        (d, lab, s) for d in ("ideal", "kinect_v1@2") for lab in ("exact", "drift:5cm,2deg") for s in ("0", "1")}
+    for r in rows:
+        assert 0 <= float(r["refine_converged"]) <= 1 and float(r["refined_median_translation_m"]) >= 0
+    md = (out / "results.md").read_text()
+    assert "±" in md and "Difference to `ideal`" in md and "label drift" in md and "after ICP" in md
+    assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
+    # the drift labels changed the training poses only
+    drift_ds = out / "datasets" / "ideal__labels_drift_5cm_2deg"
+    assert json.loads((drift_ds / "manifest.json").read_text())["labels"]["test"] == "exact"

@@ -1,0 +1,227 @@
+"""The tables and the plot of a depth-quality study, from its finished cells: mean and a 95 %
+confidence interval (Student t over seeds) per (model, depth, labels) cell, and the difference
+to a reference depth condition paired by seed, with its interval.
+
+Used by `fusionloc study` after its cells and by `fusionloc study --collect OUT` (for cells run
+as separate shards, e.g. a Slurm job array).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from simloc.format import atomic_write_text
+
+METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
+               "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg"]
+REFINED_KEYS = ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
+                "refine_converged"]
+RESULT_COLUMNS = ["model", "depth", "labels", "seed", *METRIC_KEYS, *REFINED_KEYS, "valid_depth",
+                  "mean_position_baseline_m", "frames_test", "run"]
+TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f}"),
+                 ("median_rotation_deg", "median rotation error (deg)", "{:.2f}"),
+                 ("refined_median_translation_m", "after ICP: median translation error (m)", "{:.4f}"),
+                 ("refined_median_rotation_deg", "after ICP: median rotation error (deg)", "{:.3f}"),
+                 ("refine_converged", "after ICP: share of frames converged", "{:.2f}")]
+
+
+def mean_ci(values) -> tuple[float, float, int]:
+    """(mean, half-width of the 95 % Student-t interval, n) of finite values; half-width nan for n < 2."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
+    n = len(v)
+    if n == 0:
+        return float("nan"), float("nan"), 0
+    if n == 1:
+        return float(v[0]), float("nan"), 1
+    half = float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / np.sqrt(n))
+    return float(v.mean()), half, n
+
+
+def _num(x):
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def cell_values(rows, model, depth, labels, key) -> dict[int, float]:
+    """{seed: value} of one cell."""
+    return {int(r["seed"]): _num(r.get(key)) for r in rows
+            if r["model"] == model and r["depth"] == depth and r.get("labels", "exact") == labels}
+
+
+def paired_difference(rows, model, depth, reference, labels, key) -> tuple[float, float, int]:
+    """Mean and 95 % CI half-width of metric(depth) - metric(reference) over the seeds both have."""
+    a = cell_values(rows, model, depth, labels, key)
+    b = cell_values(rows, model, reference, labels, key)
+    seeds = sorted(set(a) & set(b))
+    return mean_ci([a[s] - b[s] for s in seeds])
+
+
+def _fmt(mean, half, n, f):
+    if n == 0 or not np.isfinite(mean):
+        return "-"
+    if n == 1 or not np.isfinite(half):
+        return f.format(mean) + " (n=1)"
+    return f"{f.format(mean)} ± {f.replace('+', '').format(half)} (n={n})"
+
+
+def results_table(rows: list[dict], conditions: list[str], models: list[str], labels: list[str],
+                  reference: str | None) -> str:
+    """results.md: per metric a table of mean ± 95 % CI, then the paired difference to the reference."""
+    out = ["# Depth-quality study", "",
+           "Each cell: mean ± half-width of the 95 % confidence interval (Student t) over training seeds. "
+           "Difference tables: the metric minus the reference condition's, paired by seed; **bold** where "
+           "the interval excludes 0.", ""]
+    valid = {r["depth"]: _num(r.get("valid_depth")) for r in rows}
+    have = {k for r in rows for k, v in r.items() if v not in (None, "") and np.isfinite(_num(v))}
+    for key, title, f in TABLE_METRICS:
+        if key not in have:
+            continue
+        for lab in labels:
+            out += [f"## {title}, labels {lab}", "",
+                    "| depth | valid depth | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+            for c in conditions:
+                cells = [_fmt(*mean_ci(cell_values(rows, m, c, lab, key).values()), f) for m in models]
+                v = valid.get(c, float("nan"))
+                out.append(f"| {c} | {'-' if not np.isfinite(v) else f'{100 * v:.0f} %'} | " + " | ".join(cells) + " |")
+            out.append("")
+            if reference and reference in conditions and len(conditions) > 1:
+                out += [f"Difference to `{reference}` (paired by seed):", "",
+                        "| depth | " + " | ".join(models) + " |", "|---|" + "---|" * len(models)]
+                for c in conditions:
+                    if c == reference:
+                        continue
+                    cells = []
+                    for m in models:
+                        d, h, n = paired_difference(rows, m, c, reference, lab, key)
+                        s = _fmt(d, h, n, "{:+" + f[2:])
+                        if n > 1 and np.isfinite(h) and abs(d) > h:
+                            s = f"**{s}**"
+                        cells.append(s)
+                    out.append(f"| {c} | " + " | ".join(cells) + " |")
+                out.append("")
+    if len(labels) > 1 and "exact" in labels:
+        out += ["## label drift: median translation error minus the exact labels' (paired by seed)", "",
+                "| depth | labels | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+        for c in conditions:
+            for lab in labels:
+                if lab == "exact":
+                    continue
+                cells = []
+                for m in models:
+                    a = cell_values(rows, m, c, lab, "median_translation_m")
+                    b = cell_values(rows, m, c, "exact", "median_translation_m")
+                    cells.append(_fmt(*mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))]), "{:+.3f}"))
+                out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
+        out.append("")
+    base = next((_num(r.get("mean_position_baseline_m")) for r in rows), float("nan"))
+    if np.isfinite(base):
+        out.append(f"Median test translation error of always predicting the mean training position: {base:.2f} m.")
+    return "\n".join(out) + "\n"
+
+
+def dose_of(condition: str) -> tuple[str, float] | None:
+    """'kinect_v1@2' -> ('kinect_v1', 2.0): a plain noise-scaled condition lies on a dose axis;
+    anything with effects switched off, near mode or no scale is categorical (None)."""
+    m = re.fullmatch(r"([A-Za-z0-9_]+)@([0-9.]+)", condition)
+    return (m.group(1), float(m.group(2))) if m else None
+
+
+def plot_results(rows: list[dict], conditions: list[str], models: list[str], labels: list[str], path: Path) -> None:
+    """Rows: the median errors (and, with --refine, after ICP); left: the noise scale on a numeric
+    axis (one line per model); right: named conditions as points, not joined. Bars: 95 % CI."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    have = {k for r in rows for k, v in r.items() if np.isfinite(_num(v))}
+    keys = [k for k in ("median_translation_m", "median_rotation_deg", "refined_median_translation_m",
+                        "refined_median_rotation_deg") if k in have]
+    dosed = [c for c in conditions if dose_of(c)]
+    named = [c for c in conditions if not dose_of(c)]
+    ncols = (1 if dosed else 0) + (1 if named else 0)
+    fig, axes = plt.subplots(len(keys), ncols, figsize=(6.5 * ncols, 3.2 * len(keys)), squeeze=False,
+                             sharey="row", gridspec_kw={"width_ratios": [1.6, 1][:ncols] if ncols == 2 else [1]})
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    styles = ["-", "--", ":", "-."]
+    series = [(m, lab) for m in models for lab in labels]
+    for i, key in enumerate(keys):
+        unit = "m" if key.endswith("_m") else "deg"
+        what = ("after ICP: " if key.startswith("refined") else "") + \
+            ("median translation" if unit == "m" else "median rotation")
+        col = 0
+        if dosed:
+            ax = axes[i, col]
+            for m, lab in series:
+                pts = sorted((dose_of(c)[1], c) for c in dosed)
+                st = [mean_ci(cell_values(rows, m, c, lab, key).values()) for _, c in pts]
+                x = np.array([p[0] for p in pts])
+                y = np.array([s[0] for s in st])
+                e = np.nan_to_num(np.array([s[1] for s in st]))
+                ok = np.isfinite(y)
+                if ok.any():
+                    ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="o", capsize=3, color=colours[models.index(m) % 10],
+                                ls=styles[labels.index(lab) % 4],
+                                label=m if len(labels) == 1 else f"{m}, labels {lab}")
+            ax.set_xlabel(f"noise scale ({', '.join(sorted({dose_of(c)[0] for c in dosed}))}; 1 = Kinect v1)")
+            ax.set_ylabel(f"{what} error ({unit})")
+            ax.grid(alpha=0.3)
+            if i == 0:
+                ax.legend(fontsize=8)
+            col += 1
+        if named:
+            ax = axes[i, col]
+            n = len(series)
+            for k, (m, lab) in enumerate(series):
+                st = [mean_ci(cell_values(rows, m, c, lab, key).values()) for c in named]
+                x = np.arange(len(named)) + (k - (n - 1) / 2) * 0.6 / max(n, 1)
+                y = np.array([s[0] for s in st])
+                e = np.nan_to_num(np.array([s[1] for s in st]))
+                ok = np.isfinite(y)
+                if ok.any():  # points only: categories are not a continuum
+                    ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="os^D"[labels.index(lab) % 4], ls="none", capsize=3,
+                                color=colours[models.index(m) % 10],
+                                label=m if len(labels) == 1 else f"{m}, labels {lab}")
+            ax.set_xticks(np.arange(len(named)), named, rotation=25, ha="right", fontsize=8)
+            ax.set_xlim(-0.6, len(named) - 0.4)
+            ax.grid(alpha=0.3, axis="y")
+            if not dosed:
+                ax.set_ylabel(f"{what} error ({unit})")
+                if i == 0:
+                    ax.legend(fontsize=8)
+    fig.suptitle("localisation error against depth quality (bars: 95 % CI over seeds)")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def collect_rows(out: Path) -> list[dict]:
+    """Every finished cell's row (runs/<depth>/<labels>/<model>/seed<N>/row.json)."""
+    return [json.loads(p.read_text()) for p in sorted(Path(out).glob("runs/**/row.json"))]
+
+
+def write_results(out: Path, rows: list[dict], conditions: list[str], models: list[str], labels: list[str],
+                  reference: str | None) -> None:
+    key = {(c, lab, m): k for k, (c, lab, m) in enumerate((c, lab, m) for c in conditions for lab in labels
+                                                          for m in models)}
+    rows = sorted(rows, key=lambda r: (key.get((r["depth"], r.get("labels", "exact"), r["model"]), 1 << 30),
+                                       int(r["seed"])))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=RESULT_COLUMNS, extrasaction="ignore")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "results.csv", buf.getvalue())
+    atomic_write_text(out / "results.md", results_table(rows, conditions, models, labels, reference))
+    if rows:
+        plot_results(rows, conditions, models, labels, out / "results.png")
