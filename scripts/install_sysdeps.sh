@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Installs the Debian packages the project needs when they are missing: OSMesa for headless
-# rendering (libosmesa6) and Mesa's EGL (libegl1, libegl-mesa0) for `--gl egl`.
+# rendering (libosmesa6), Mesa's EGL (libegl1, libegl-mesa0) for `--gl egl`, and libusb-1.0-0,
+# which the open3d-cpu wheel links against (`--refine icp`).
 set -euo pipefail
 missing=()
-for pkg in libosmesa6 libegl1 libegl-mesa0 libgl1; do
+for pkg in libosmesa6 libegl1 libegl-mesa0 libgl1 libusb-1.0-0; do
     dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || missing+=("$pkg")
 done
 [ ${#missing[@]} -eq 0 ] && exit 0
