@@ -91,7 +91,7 @@ TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "-
         "--points", "128", "--batch-size", "8", "--workers", "0", "--lr", "1e-3", "--no-progress"]
 
 
-def test_eval_refine_icp_metrics_agree_with_predictions(small_dataset, tmp_path):
+def test_eval_refine_icp_metrics_agree_with_predictions(small_dataset, tmp_path, capsys):
     run = tmp_path / "pp"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -132,3 +132,17 @@ def test_eval_refine_icp_metrics_agree_with_predictions(small_dataset, tmp_path)
                      "--workers", "0", "--no-progress", "--max-frames", "8"]) == 0
     m2 = json.loads((ev2 / "metrics.json").read_text())
     assert m2["refine"]["map"].endswith("icp_map.ply") and m2["frames"] == 8
+
+    # predict --refine icp --map: the refined pose of one frame, and what ICP said
+    frame = small_dataset / "seq-01" / "frame-000010"
+    capsys.readouterr()
+    assert main(["predict", "--checkpoint", str(run / "last.pt"), "--depth", f"{frame}.depth.png",
+                 "--color", f"{frame}.color.png", "--refine", "icp", "--map", str(ev / "icp_map.ply"),
+                 "--json"]) == 0
+    got = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(got) >= {"T_world_cam", "T_world_cam_regressed", "refine_fitness", "refine_converged"}
+    if not got["refine_converged"]:
+        assert got["T_world_cam"] == got["T_world_cam_regressed"]
+    assert main(["predict", "--checkpoint", str(run / "last.pt"), "--depth", f"{frame}.depth.png",
+                 "--refine", "icp"]) == 2
+    assert "needs --map" in capsys.readouterr().err
