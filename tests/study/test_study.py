@@ -149,6 +149,7 @@ def test_label_drift_is_smooth_has_the_asked_size_and_leaves_test_poses_exact(tm
         (src / "seq-03" / "frame-000002.depth.png").read_bytes()
 
 
+@pytest.mark.slow
 def test_sharded_study_with_labels_and_refine_collects_every_cell(small_dataset, tmp_path):
     out = tmp_path / "sh"
     args = ["study", "--data", str(small_dataset), "--models", "pointnet_pose", "--depth", "ideal,kinect_v1@2",
@@ -172,3 +173,35 @@ def test_sharded_study_with_labels_and_refine_collects_every_cell(small_dataset,
     # the drift labels changed the training poses only
     drift_ds = out / "datasets" / "ideal__labels_drift_5cm_2deg"
     assert json.loads((drift_ds / "manifest.json").read_text())["labels"]["test"] == "exact"
+
+
+def test_collect_writes_tables_from_finished_cells_only(tmp_path, capsys):
+    out = tmp_path / "st"
+    spec = {"data": "x", "models": ["m1", "m2"], "depth": ["ideal", "kinect_v1@1", "stereo"],
+            "labels": ["exact", "drift:5cm,2deg"], "reference": "ideal", "refine": None, "seeds": 3, "train": {}}
+    (out).mkdir()
+    (out / "study.json").write_text(json.dumps(spec))
+    rng = np.random.default_rng(0)
+    n = 0
+    for d, add in (("ideal", 0.0), ("kinect_v1@1", 0.05), ("stereo", 0.3)):
+        for lab in spec["labels"]:
+            for m in spec["models"]:
+                for seed in range(3 if d != "stereo" else 2):  # one stereo cell per model is unfinished
+                    run = out / "runs" / f"{d}_{lab}" / m / f"seed{seed}"
+                    run.mkdir(parents=True)
+                    t = 0.4 + 0.1 * seed + add + (0.02 if lab != "exact" else 0.0)
+                    (run / "row.json").write_text(json.dumps({
+                        "model": m, "depth": d, "labels": lab, "seed": seed, "median_translation_m": t,
+                        "median_rotation_deg": 8 + rng.normal(), "valid_depth": 0.9}))
+                    n += 1
+    assert main(["study", "--collect", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == n == 32
+    md = (out / "results.md").read_text()
+    # kinect_v1@1 adds exactly 0.05 m on every seed: paired, its difference is 0.05 +- 0, bold
+    assert "**+0.050 ± 0.000 (n=3)**" in md
+    assert "+0.300 ± 0.000 (n=2)" in md  # stereo: only the seeds both cells have
+    assert "label drift" in md and "+0.020 ± 0.000 (n=3)" in md
+    assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["study", "--collect", str(tmp_path / "nothing")]) == 2
+    assert "no study.json" in capsys.readouterr().err
