@@ -172,6 +172,8 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
                     ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="o", capsize=3, color=colours[models.index(m) % 10],
                                 ls=styles[labels.index(lab) % 4],
                                 label=m if len(labels) == 1 else f"{m}, labels {lab}")
+            top = max(max(dose_of(c)[1] for c in dosed), 1.0)
+            ax.set_xlim(-0.05 * top - 0.1, 1.05 * top + 0.1)  # noise scale >= 0, from 0
             ax.set_xlabel(f"noise scale ({', '.join(sorted({dose_of(c)[0] for c in dosed}))}; 1 = Kinect v1)")
             ax.set_ylabel(f"{what} error ({unit})")
             ax.grid(alpha=0.3)
