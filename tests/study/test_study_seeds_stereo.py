@@ -28,7 +28,8 @@ def test_two_seeds_and_stereo_end_to_end(small_dataset, tmp_path):
     valid = {r["depth"]: float(r["valid_depth"]) for r in rows}
     assert 0 < valid["stereo"] < valid["ideal"]  # stereo loses texture-less and occluded pixels
     md = (out / "results.md").read_text()
-    assert md.count("(n=2)") == 2 and "±" in md
+    first = md.split("## median translation error (m), labels exact")[1].split("Difference")[0]
+    assert first.count("(n=2)") == 2 and "±" in first  # each cell: mean ± 95 % CI over 2 seeds
     # the stereo dataset was rendered with the source's poses
     src = sorted((small_dataset / "seq-01").glob("*.pose.txt"))
     st = sorted((out / "datasets" / "stereo" / "seq-01").glob("*.pose.txt"))
