@@ -63,6 +63,16 @@ def add_arguments(p):
     p.add_argument("--trajectory-align", action="store_true",
                    help="move the given poses (all with one rigid transform) upright into the scene's camera volume: "
                         "the cameras' up -> z, centred in the volume; the written poses are then the moved ones")
+    p.add_argument("--jitter", default=None, metavar="METRESm,DEGREESdeg",
+                   help="with --trajectory: move every given pose by a seeded random rigid perturbation within these "
+                        "bounds (camera centre within METRES, view direction turned by at most DEGREES), on a path "
+                        "through free space, e.g. 0.2m,15deg; default: replay the poses exactly")
+    p.add_argument("--copies", type=int, default=1,
+                   help="with --trajectory: replay every given sequence K times (copy c of sequence s is written as "
+                        "sequence c*N+s, N the largest given sequence number)")
+    p.add_argument("--max-unobserved", type=float, default=0.2,
+                   help="with --jitter and a digital twin (--scene TWIN.ply): re-draw a pose whose share of pixels "
+                        "where the twin has no surface exceeds this")
     add_mesh_arguments(p)
 
 
@@ -79,7 +89,8 @@ def run(args) -> int:
         test_sequences=args.test_sequences, width=args.width, height=args.height, focal=args.focal,
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
-        trajectory_align=args.trajectory_align,
+        trajectory_align=args.trajectory_align, jitter=args.jitter, copies=args.copies,
+        max_unobserved=args.max_unobserved,
     )
     if args.scene == SIM7_NAME:
         for s in render_sim7(cfg):

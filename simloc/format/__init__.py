@@ -8,10 +8,12 @@ from simloc.format.atomic import atomic_write_bytes, atomic_write_json, atomic_w
 from simloc.format.camera import (
     SEVEN_SCENES_COLOR_F,
     SEVEN_SCENES_DEPTH_F,
+    SEVEN_SCENES_T_COLOR_DEPTH,
     CameraRig,
     PinholeIntrinsics,
     read_camera_json,
     read_rig,
+    seven_scenes_T_color_depth,
     write_camera_json,
 )
 from simloc.format.errors import DatasetFormatError
@@ -40,14 +42,16 @@ from simloc.format.layout import (
     split_sequences,
     write_split,
 )
+from simloc.format.manifest import manifest_or_none, world_frame_of
 from simloc.format.poses import format_pose, parse_pose, read_pose, write_pose
 
 __all__ = [
-    "COLOR_SUFFIXES", "DEPTH_INVALID", "DEPTH_SCALE", "SEVEN_SCENES_COLOR_F", "SEVEN_SCENES_DEPTH_F", "SPLIT_FILES",
-    "CameraRig", "DatasetFormatError", "FrameRef", "PinholeIntrinsics",
+    "manifest_or_none",
+    "COLOR_SUFFIXES", "DEPTH_INVALID", "DEPTH_SCALE", "SEVEN_SCENES_COLOR_F", "SEVEN_SCENES_DEPTH_F",
+    "SEVEN_SCENES_T_COLOR_DEPTH", "SPLIT_FILES", "CameraRig", "DatasetFormatError", "FrameRef", "PinholeIntrinsics",
     "atomic_write_bytes", "atomic_write_json", "atomic_write_text", "decode_depth_mm", "encode_depth_mm",
     "encode_png", "find_scenes", "format_pose", "frame_stem", "list_sequence_frames", "parse_pose", "pose_indices",
-    "read_camera_json", "read_color", "read_depth_png", "read_pose", "read_rig", "read_split", "sequence_dir_name",
-    "sequence_numbers", "split_sequences", "write_camera_json", "write_color_png", "write_depth_png", "write_pose",
-    "write_split",
+    "read_camera_json", "read_color", "read_depth_png", "read_pose", "read_rig", "read_split",
+    "sequence_dir_name", "sequence_numbers", "seven_scenes_T_color_depth", "split_sequences", "world_frame_of",
+    "write_camera_json", "write_color_png", "write_depth_png", "write_pose", "write_split",
 ]

@@ -18,6 +18,16 @@ from simloc.geometry import check_rigid
 
 SEVEN_SCENES_DEPTH_F = 585.0
 SEVEN_SCENES_COLOR_F = 525.0
+# 7-Scenes' colour <- depth extrinsic (depth-camera to colour-camera coordinates, metres): the
+# Kinect calibration published with kapture's 7-Scenes rig and used by ACE's setup_7scenes.py
+# and visloc_pseudo_gt_limitations (LIRIS Kinect calibration). 2.56 cm of translation and a
+# rotation of 0.669 degrees, about 6 px at f = 525.
+SEVEN_SCENES_T_COLOR_DEPTH = (
+    (9.9996518012567637e-01, 2.6765126468950343e-03, -7.9041012313000904e-03, -2.5558943178152542e-02),
+    (-2.7409311281316700e-03, 9.9996302803027592e-01, -8.1504520778013286e-03, 1.0109636268061706e-04),
+    (7.8819942130445332e-03, 8.1718328771890631e-03, 9.9993554558014031e-01, 2.0318321729487039e-03),
+    (0.0, 0.0, 0.0, 1.0),
+)
 
 
 @dataclass
@@ -100,14 +110,17 @@ class CameraRig:
     @classmethod
     def seven_scenes_default(cls) -> CameraRig:
         """What real 7-Scenes ships without a camera.json: depth f = 585, colour f = 525."""
-        T = np.eye(4)
-        T[:3, 3] = [-0.0256, 0.0001, 0.0020]  # kapture's colour<-depth registration, metres
         return cls(
             depth=PinholeIntrinsics(585.0, 585.0, 320.0, 240.0),
             color=PinholeIntrinsics(525.0, 525.0, 320.0, 240.0),
-            T_color_depth=T.tolist(),
+            T_color_depth=seven_scenes_T_color_depth().tolist(),
             registered=False,
         )
+
+
+def seven_scenes_T_color_depth() -> np.ndarray:
+    """(4, 4) float64 colour <- depth transform of the real 7-Scenes Kinect (rotation included)."""
+    return np.array(SEVEN_SCENES_T_COLOR_DEPTH, dtype=np.float64)
 
 
 def read_camera_json(path: str | os.PathLike) -> CameraRig:

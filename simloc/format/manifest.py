@@ -1,10 +1,12 @@
 """`manifest.json`: what simloc wrote into a dataset folder (scene, sensor, seed, sequences and
 their frame counts, whether the run completed), read back with its shape checked, and the files
-it accounts for (what `simloc render --force` may remove, and nothing else).
+it accounts for (what `simloc render --force` may remove, and nothing else); and the identity of
+a dataset's world frame (`world_frame_of`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from pathlib import Path
@@ -70,3 +72,42 @@ def manifest_files(root: str | os.PathLike, m: dict) -> tuple[list[Path], list[P
             elif p.is_file() and p.name.startswith(".frame-") and p.name.endswith(".tmp"):
                 files.append(p)
     return files, folders
+
+
+# ---------------------------------------------------------------- world frames
+#
+# Poses of two datasets can be mixed (one model trained on both) only when they share a world
+# frame. `world_frame_of(root)` names the frame a dataset's poses are given in:
+# - a manifest's own `world_frame` key (renders of a digital twin carry their source's);
+# - a simloc render of a scene: `scene:<name>@<digest of the scene file>` (the scene's frame);
+# - a folder without a manifest (the real 7-Scenes): `folder:<folder name>`, e.g. `folder:chess`.
+
+
+def manifest_or_none(root: str | os.PathLike) -> dict | None:
+    """A dataset folder's manifest.json as written (not shape-checked), or None when it has none."""
+    path = Path(root) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise DatasetFormatError(f"{path}: cannot parse manifest ({e})") from None
+    if not isinstance(d, dict):
+        raise DatasetFormatError(f"{path}: expected a JSON object, got {type(d).__name__}")
+    return d
+
+
+def world_frame_from_manifest(manifest: dict | None, root: str | os.PathLike) -> str:
+    """The world-frame identity of a dataset with this manifest (None: no manifest) at `root`."""
+    if manifest is not None:
+        wf = manifest.get("world_frame")
+        if isinstance(wf, str) and wf:
+            return wf
+        if manifest.get("scene"):
+            return f"scene:{manifest['scene']}@{manifest.get('scene_digest', '')}"
+    return f"folder:{Path(root).resolve().name}"
+
+
+def world_frame_of(root: str | os.PathLike) -> str:
+    """The identity of the world frame that a dataset's poses are given in (see above)."""
+    return world_frame_from_manifest(manifest_or_none(root), root)

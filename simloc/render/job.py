@@ -28,12 +28,14 @@ from simloc.errors import SimlocError
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
+    seven_scenes_T_color_depth,
     write_camera_json,
     write_split,
 )
 from simloc.format.lock import acquire
 from simloc.format.manifest import read_manifest
 from simloc.geometry import invert_rigid
+from simloc.render import twin
 from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
 from simloc.render.trajectory_io import load_replay, replay_plans
 from simloc.scene.build import build_scene
@@ -72,6 +74,9 @@ class RenderConfig:
     trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
     trajectory_align: bool = False  # move the given poses into the scene's camera volume, z up
     mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
+    jitter: str | None = None  # "0.2m,15deg": perturb every replayed pose (simloc.render.twin)
+    copies: int = 1  # replay every given sequence this many times
+    max_unobserved: float = 0.2  # with jitter: re-draw views of a twin that see no surface in more of the image
 
 
 def test_sequence_ids(n: int, m: int) -> list[int]:
@@ -103,8 +108,7 @@ def camera_rig(cfg: RenderConfig) -> CameraRig:
     if cfg.rig == "registered":
         return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=depth, registered=True)
     if cfg.rig == "7scenes":
-        T = np.eye(4)
-        T[:3, 3] = [-0.0256, 0.0001, 0.0020]  # colour <- depth, as kapture registers 7-Scenes
+        T = seven_scenes_T_color_depth()  # colour <- depth of the real 7-Scenes Kinect, rotation included
         color = PinholeIntrinsics(525.0 * s, 525.0 * s, cfg.width / 2.0, cfg.height / 2.0)
         return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=color,
                          T_color_depth=T.tolist(), registered=False)
@@ -116,7 +120,7 @@ def camera_rig(cfg: RenderConfig) -> CameraRig:
 _W: dict = {}
 
 
-def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, rig_json, out, fps):
+def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, rig_json, out, fps, views=None):
     from simloc.render.renderer import Renderer  # imports pyrender/OpenGL in this process only
 
     rig = CameraRig.from_json(rig_json)
@@ -128,6 +132,7 @@ def _worker_init(geometry, width, height, gl, sensor_name, sensor_params, seed, 
         seed=seed, rig=rig, out=Path(out), fps=fps,
         K_depth=scale.native_K(rig.depth.matrix()), K_color=scale.native_K(rig.color.matrix()),
         T_depth_color=invert_rigid(np.asarray(rig.T_color_depth)),
+        views=views or {},  # twin / jitter options (_view_options)
     )
 
 
@@ -147,10 +152,18 @@ def _render_chunk(task) -> int:
     w = _W
     r, sensor, rig = w["renderer"], w["sensor"], w["rig"]
     done = 0
+    views = w["views"]
     for i, T in enumerate(poses):
         index = start + i
         T_prev = prev if i == 0 else poses[i - 1]
-        rgb, depth_ideal, flags = r.render(T, w["K_depth"])
+        if views.get("jitter") is not None:
+            T, T_prev, rgb, depth_ideal, flags, _ = twin.draw_view(
+                lambda T_: r.render(T_, w["K_depth"]), T, T_prev, views["jitter"], views["free"],
+                views["max_unobserved"] if views["twin"] else None, frame_rng(w["seed"], seq, index, 2))
+        else:
+            rgb, depth_ideal, flags = r.render(T, w["K_depth"])
+        if views.get("twin"):
+            flags = twin.mark_unobserved(flags, depth_ideal)
         if not rig.registered:
             rgb, _, _ = r.render(T @ w["T_depth_color"], w["K_color"])
         ctx = FrameContext(K_depth=w["K_depth"], material_flags=flags, T_world_cam=T,
@@ -167,6 +180,35 @@ def _render_chunk(task) -> int:
 
 
 # ---------------------------------------------------------------- parent side
+
+def _view_setup(cfg: RenderConfig, spec, replay):
+    """Checks --jitter/--copies/--max-unobserved; returns (replay with copies, their identity entries)."""
+    if replay is None:
+        if cfg.jitter or cfg.copies != 1:
+            raise SimlocError("--jitter and --copies need --trajectory (they perturb and repeat given poses)")
+        return None, {}
+    if cfg.jitter:
+        twin.parse_jitter(cfg.jitter)
+    if not 0.0 <= cfg.max_unobserved <= 1.0:
+        raise SimlocError(f"--max-unobserved {cfg.max_unobserved}: expected a share between 0 and 1")
+    ident = {}
+    if cfg.copies != 1 or cfg.jitter:
+        # new views are training material: only a scene folder's own TestSplit.txt keeps copies of its test
+        # sequences out of training (a lone trajectory would otherwise count as a test sequence)
+        from_split_file = len(cfg.trajectory) == 1 and (Path(cfg.trajectory[0]) / "TestSplit.txt").is_file()
+        replay, sources = twin.expand_copies(replay, cfg.copies, keep_test=from_split_file or not cfg.jitter)
+        ident = {"jitter": twin.parse_jitter(cfg.jitter).to_json() if cfg.jitter else None, "copies": cfg.copies,
+                 "max_unobserved": cfg.max_unobserved if (cfg.jitter and spec.twin) else None,
+                 "sequence_sources": {str(k): {"sequence": s, "copy": c} for k, (s, c) in sources.items()}}
+    return replay, ident
+
+
+def _view_options(cfg: RenderConfig, spec, built) -> dict:
+    """What render workers need to draw twin views and jittered poses."""
+    jitter = twin.parse_jitter(cfg.jitter) if cfg.jitter else None
+    return {"twin": spec.twin is not None, "jitter": jitter, "free": built.free if jitter else None,
+            "max_unobserved": cfg.max_unobserved}
+
 
 def _scene_digest(spec) -> str:
     try:
@@ -289,9 +331,11 @@ def render_dataset(cfg: RenderConfig) -> dict:
     if cfg.trajectory:
 
         replay = load_replay(cfg.trajectory)
+        replay, view_identity = _view_setup(cfg, spec, replay)
         plans = replay_plans(replay, cfg, spec)
         n_seq = len(plans)
     else:
+        _view_setup(cfg, spec, None)
         n_seq = spec.sequences if cfg.sequences is None else cfg.sequences
         m_seq = cfg.test_sequences if cfg.test_sequences is not None else min(spec.test_sequences, n_seq - 1)
         frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
@@ -305,6 +349,8 @@ def render_dataset(cfg: RenderConfig) -> dict:
             b"".join(replay.sequences[p.seq].T_world_cam.tobytes() for p in plans)).hexdigest()[:16]
         if replay.alignment is not None:
             identity["trajectory_alignment"] = np.round(replay.alignment, 12).tolist()
+    if replay is not None:
+        identity.update(view_identity)
     if cfg.mesh_options:
         identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
     check_request(cfg, plans, out)
@@ -336,12 +382,16 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
         "simloc_version": simloc.__version__,
         **identity,
         "scene_source": str(spec.source),
+        "world_frame": spec.twin.get("world_frame") if spec.twin else f"scene:{spec.name}@{identity['scene_digest']}",
+        "twin": {"mesh": str(Path(spec.source).resolve()), "source": spec.twin.get("source"),
+                 "world_frame": spec.twin.get("world_frame")} if spec.twin else None,
         "frames_total": sum(p.frames for p in plans),
         "shard": f"{i}/{n}" if n > 1 else None,
         "rendered_sequences": [p.seq for p in plans] if n == 1 else [],
         "files": {"color": "RGB PNG", "depth": "uint16 PNG, mm, 65535 = invalid",
                   "depth.ideal": "uint16 PNG, mm, noise-free, 65535 = nothing hit",
-                  "material": "uint8 PNG, bit 1 = IR-absorbing, bit 2 = specular",
+                  "material": "uint8 PNG, bit 1 = IR-absorbing, bit 2 = specular, bit 4 = unobserved (twin: "
+                              "no surface)",
                   "pose": "4x4 camera-to-world (OpenCV camera), depth camera"},
         "command": "simloc " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("simloc") else None,
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
@@ -356,7 +406,7 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
 
     total = sum(len(t[2]) for t in tasks)
     initargs = (built.geometry, cfg.width, cfg.height, cfg.gl, cfg.sensor, cfg.sensor_params, cfg.seed,
-                rig.to_json(), str(out), cfg.fps)
+                rig.to_json(), str(out), cfg.fps, _view_options(cfg, spec, built))
     t0 = time.perf_counter()
     bar = tqdm(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0,
                dynamic_ncols=True)

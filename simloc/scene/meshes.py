@@ -9,6 +9,7 @@ texture atlas. `scene_from_mesh_file(path, ...)` wraps a lone mesh file into a `
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +27,7 @@ MESH_MATERIAL = "mesh_default"  # procedural material of mesh files that bring n
 CAMERA_MODES = ("auto", "inside", "outside")
 UP_AXES = ("auto", "z", "y")
 MAX_IMAGE_SIDE = 1024  # texels; larger textures are downscaled into the atlas
+TWIN_FORMAT = "simloc-twin"  # TWIN.json's "format": the mesh is a digital twin (simloc reconstruct)
 
 
 class MeshFileError(SimlocError):
@@ -137,6 +139,25 @@ def load_mesh_file(path: str | Path) -> list[trimesh.Trimesh]:
     if sum(float(m.area) for m in meshes) <= 0:
         raise MeshFileError(f"{path}: every triangle of the file has zero area; expected a triangle mesh")
     return meshes
+
+
+def twin_json_path(mesh_path: str | Path) -> Path:
+    """`TWIN.json` beside `TWIN.ply`."""
+    return Path(mesh_path).with_suffix(".json")
+
+
+def read_twin_info(mesh_path: str | Path) -> dict | None:
+    """The TWIN.json beside a mesh file written by `simloc reconstruct`, or None for other meshes."""
+    p = twin_json_path(mesh_path)
+    if not p.is_file():
+        return None
+    try:
+        info = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise MeshFileError(f"{p}: cannot parse the twin description ({e})") from None
+    if not isinstance(info, dict) or info.get("format") != TWIN_FORMAT:
+        return None
+    return info
 
 
 def up_rotation(path: str | Path, up: str) -> tuple:
@@ -321,6 +342,10 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
                        look_at=None if not look_at else [tuple(map(float, p)) for p in look_at],
                        clearance=float(clearance))
     path = Path(path)
+    twin = read_twin_info(path)
+    if twin is not None and (opts.scale != 1.0 or up not in ("auto", "z")):
+        raise SimlocError(f"{path} is a digital twin in its source's world frame ({twin.get('world_frame')}): "
+                          f"--scale and --up would move it out of that frame")
     if opts.scale <= 0:
         raise SimlocError(f"--scale must be positive, got {opts.scale}")
     if opts.clearance <= 0:
@@ -369,4 +394,7 @@ def scene_from_mesh_file(path: str | Path, scale: float = 1.0, up: str = "auto",
         double_sided=True,  # scans and CAD exports often have inconsistent winding
         source=str(path),
     )
+    if twin is not None:  # the twin's colours are the scene's recorded appearance: no relighting
+        spec.ambient, spec.lights, spec.twin = 1.0, [], twin
+        spec.description = f"digital twin of {twin.get('source', {}).get('data')} ({twin.get('world_frame')})"
     return spec

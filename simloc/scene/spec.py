@@ -94,6 +94,7 @@ class SceneSpec:
     texel_density: float = 150.0
     double_sided: bool = False
     source: str = "<memory>"
+    twin: dict | None = None  # TWIN.json of a digital twin mesh (simloc reconstruct), else None
 
 
 class _Keys:

@@ -13,6 +13,7 @@ from simloc.format.registry import Registry
 # Bits of the per-pixel material flag image that the renderer produces.
 FLAG_IR_ABSORBING = 1
 FLAG_SPECULAR = 2
+FLAG_UNOBSERVED = 4  # a digital twin has no surface here: no source frame saw it (depth invalid)
 
 
 @dataclass

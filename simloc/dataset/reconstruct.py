@@ -1,0 +1,280 @@
+"""Digital twins: TSDF fusion of a dataset's RGB-D frames into a coloured triangle mesh in the
+dataset's own world frame (`simloc reconstruct`), written as PLY with a `TWIN.json` beside it.
+
+Fusion is Open3D's `ScalableTSDFVolume` (open3d-cpu 0.19.0; DESIGN §7: 0.20.0 integrates
+nothing). Depth is the dataset's depth PNG (millimetres, 0 and 65535 invalid), poses are the
+depth camera's camera-to-world. Colour comes from the colour camera: registered rigs use the
+colour image as it is; otherwise every depth pixel is moved into the colour camera with
+camera.json's `T_color_depth` and colour intrinsics (the real 7-Scenes rig when there is no
+camera.json) and the colour is sampled there. Pixel centres are at (u + 0.5, v + 0.5), as in the
+renderer; Open3D's are at (u, v), so its principal point is shifted by half a pixel.
+
+Open3D is imported lazily, in the process that fuses: it runs beside torch and beside
+pyrender/OSMesa in one process in either import order (tests/simloc/test_reconstruct.py).
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+from tqdm import tqdm
+
+import simloc
+from simloc.errors import ParameterError, SimlocError
+from simloc.format import (
+    CameraRig,
+    DatasetFormatError,
+    FrameRef,
+    atomic_write_bytes,
+    atomic_write_json,
+    list_sequence_frames,
+    read_color,
+    read_depth_png,
+    read_manifest,
+    read_pose,
+    read_rig,
+    sequence_dir_name,
+    split_sequences,
+)
+from simloc.format.manifest import world_frame_from_manifest
+from simloc.geometry import invert_rigid
+from simloc.scene.meshes import TWIN_FORMAT, twin_json_path
+
+DEFAULT_MAX_TRIANGLES = 600_000  # a room-sized twin renders at >= 20 frames/s at 640x480 (BENCHMARKS.md)
+SPLITS = ("train", "test", "all")
+
+
+@dataclass
+class ReconstructConfig:
+    data: str
+    out: str
+    split: str = "train"
+    voxel_size: float = 0.01  # metres
+    trunc: float = 0.04  # TSDF truncation distance, metres
+    every: int = 1  # fuse every N-th frame
+    max_depth: float = 4.0  # metres; farther depth is ignored
+    max_triangles: int = DEFAULT_MAX_TRIANGLES  # 0 = keep every triangle
+    force: bool = False
+    progress: bool = True
+
+
+def check_config(cfg: ReconstructConfig) -> None:
+    if cfg.split not in SPLITS:
+        raise ParameterError(f"--split {cfg.split!r}: expected one of {', '.join(SPLITS)}")
+    for flag, v in (("--voxel-size", cfg.voxel_size), ("--trunc", cfg.trunc), ("--max-depth", cfg.max_depth)):
+        if not (np.isfinite(v) and v > 0):
+            raise ParameterError(f"{flag} {v}: expected a positive number of metres")
+    if cfg.trunc < 2 * cfg.voxel_size:
+        raise ParameterError(f"--trunc {cfg.trunc}: expected at least twice --voxel-size ({cfg.voxel_size}) "
+                             f"so that a surface falls between voxels of opposite sign")
+    if cfg.every < 1:
+        raise ParameterError(f"--every {cfg.every}: expected a positive integer")
+    if cfg.max_triangles < 0:
+        raise ParameterError(f"--max-triangles {cfg.max_triangles}: expected 0 (no limit) or a positive count")
+
+
+def check_output(out: Path, force: bool) -> None:
+    """Refuse an output that is not a .ply file path in a writable folder, or exists (without force)."""
+    if out.suffix.lower() != ".ply":
+        raise SimlocError(f"--out {out}: expected a .ply file name (the twin is written as PLY)")
+    if out.is_dir():
+        raise SimlocError(f"--out {out} is a folder; expected a .ply file name")
+    for p in (out, twin_json_path(out)):
+        if p.exists() and not force:
+            raise SimlocError(f"{p} exists; use --force to replace it")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        probe = out.parent / f".{out.name}.write-test.tmp"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise SimlocError(f"--out {out}: folder {out.parent} is not writable ({e.strerror or e})") from None
+
+
+def list_frames(root: Path, split: str, every: int) -> list[FrameRef]:
+    """Every `every`-th frame of each sequence of `split` (counted per sequence, from frame 0)."""
+    refs = []
+    for seq in split_sequences(root, split):
+        d = root / sequence_dir_name(seq)
+        if not d.is_dir():
+            raise DatasetFormatError(f"{d}: sequence folder not found (listed in the {split} split of {root})")
+        refs += list_sequence_frames(d, seq)[::every]
+    if not refs:
+        raise SimlocError(f"{root}: no frames in the {split} split")
+    return refs
+
+
+class ColorToDepth:
+    """Colour per depth pixel: a pure function of (depth, colour image, rig).
+
+    Registered rigs return the colour image itself (it must have the depth image's size).
+    Otherwise depth pixel (u, v) with depth z goes to X_depth = z K_d^-1 (u + .5, v + .5, 1),
+    X_color = T_color_depth X_depth, and is coloured by the colour image (bilinear) at its
+    projection; pixels that fall outside the colour image get depth 0 (not fused).
+    """
+
+    def __init__(self, rig: CameraRig, width: int, height: int):
+        self.rig, self.width, self.height = rig, width, height
+        if not rig.registered:
+            u, v = np.meshgrid(np.arange(width, dtype=np.float32) + 0.5, np.arange(height, dtype=np.float32) + 0.5)
+            self.rx = (u - rig.depth.cx) / rig.depth.fx
+            self.ry = (v - rig.depth.cy) / rig.depth.fy
+            T = np.asarray(rig.T_color_depth, np.float64)
+            self.R, self.t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+
+    def __call__(self, depth: np.ndarray, color: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """depth (H, W) float32 metres, color (h, w, 3) uint8 -> (depth, colour (H, W, 3) uint8)."""
+        if self.rig.registered:
+            return depth, color
+        R, t, c = self.R, self.t, self.rig.color
+        x, y = self.rx * depth, self.ry * depth
+        xc = R[0, 0] * x + R[0, 1] * y + R[0, 2] * depth + t[0]
+        yc = R[1, 0] * x + R[1, 1] * y + R[1, 2] * depth + t[1]
+        zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * depth + t[2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mx = (c.fx * xc / zc + c.cx - 0.5).astype(np.float32)  # cv2.remap: pixel centres at integers
+            my = (c.fy * yc / zc + c.cy - 0.5).astype(np.float32)
+        h, w = color.shape[:2]
+        inside = (depth > 0) & (zc > 1e-6) & (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
+        mx[~inside], my[~inside] = -10.0, -10.0
+        out = cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return np.where(inside, depth, 0.0).astype(np.float32), out
+
+
+def _load(ref: FrameRef, rig: CameraRig) -> tuple:
+    depth = read_depth_png(ref.depth_path, rig.depth_scale)
+    if depth.shape != (rig.height, rig.width):
+        raise DatasetFormatError(f"{ref.depth_path}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
+                                 f"expected {rig.width}x{rig.height} (camera.json)")
+    color = read_color(ref.color_path)
+    if rig.registered and color.shape[:2] != depth.shape:
+        raise DatasetFormatError(f"{ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]} but the rig "
+                                 f"is registered to the {rig.width}x{rig.height} depth image")
+    return depth, color, read_pose(ref.pose_path)
+
+
+def import_open3d():
+    """Import Open3D with idle OpenMP threads sleeping, not spinning: on this loaded 2-core machine a
+    spinning runtime made integration 7x slower (212 vs 30 ms per 640x480 frame, BENCHMARKS.md).
+    The setting must be in the environment before the OpenMP runtime starts; the user's own wins."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import open3d
+
+    return open3d
+
+
+def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_depth: float, progress=None):
+    """TSDF-fuse (depth, colour, T_world_cam) triples; returns (open3d TriangleMesh, frames with valid depth).
+
+    frames: iterable of (depth (H, W) float32 metres, colour (h, w, 3) uint8, (4, 4) T_world_cam);
+    progress: called once per frame.
+    """
+    import_open3d()
+    import open3d as o3d
+
+    integ = o3d.pipelines.integration
+    vol = integ.ScalableTSDFVolume(voxel_length=float(voxel_size), sdf_trunc=float(trunc),
+                                   color_type=integ.TSDFVolumeColorType.RGB8)
+    d = rig.depth  # Open3D's pixel centres are at integer coordinates
+    K = o3d.camera.PinholeCameraIntrinsic(rig.width, rig.height, d.fx, d.fy, d.cx - 0.5, d.cy - 0.5)
+    to_depth = ColorToDepth(rig, rig.width, rig.height)
+    with_depth = 0
+    for depth, color, T_world_cam in frames:
+        depth, color = to_depth(depth, color)
+        valid = (depth > 0) & (depth <= max_depth)
+        if valid.any():
+            with_depth += 1
+            rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+                o3d.geometry.Image(np.ascontiguousarray(color)), o3d.geometry.Image(np.ascontiguousarray(depth)),
+                depth_scale=1.0, depth_trunc=float(max_depth), convert_rgb_to_intensity=False)
+            vol.integrate(rgbd, K, invert_rigid(T_world_cam))
+        if progress is not None:
+            progress()
+    return vol.extract_triangle_mesh(), with_depth
+
+
+def decimate(mesh, max_triangles: int):
+    """Quadric decimation (Open3D) to at most `max_triangles` triangles; vertex colours kept."""
+    if max_triangles and len(mesh.triangles) > max_triangles:
+        mesh = mesh.simplify_quadric_decimation(int(max_triangles))
+    mesh.remove_degenerate_triangles()
+    mesh.remove_unreferenced_vertices()
+    return mesh
+
+
+def mesh_to_ply_bytes(vertices: np.ndarray, faces: np.ndarray, colors01: np.ndarray) -> bytes:
+    """Binary PLY of a mesh with uchar vertex colours (what trimesh and Open3D both read)."""
+    rgba = np.concatenate([np.clip(np.rint(colors01 * 255), 0, 255), np.full((len(colors01), 1), 255)], 1)
+    tm = trimesh.Trimesh(vertices, faces, vertex_colors=rgba.astype(np.uint8), process=False)
+    return tm.export(file_type="ply", encoding="binary")
+
+
+def reconstruct(cfg: ReconstructConfig) -> dict:
+    """Fuse the split's frames into `cfg.out` (PLY) and write TWIN.json beside it; returns TWIN.json."""
+    check_config(cfg)
+    root, out = Path(cfg.data), Path(cfg.out)
+    if not root.is_dir():
+        raise SimlocError(f"--data {root}: dataset folder not found")
+    check_output(out, cfg.force)
+    rig = read_rig(root)
+    manifest = read_manifest(root)
+    refs = list_frames(root, cfg.split, cfg.every)
+
+    bar = tqdm(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress,
+               dynamic_ncols=True)
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion
+        frames = pool.map(lambda r: _load(r, rig), refs)
+        mesh, with_depth = fuse_frames(frames, rig, cfg.voxel_size, cfg.trunc, cfg.max_depth, bar.update)
+    fuse_s = time.perf_counter() - t0
+    bar.close()
+    if with_depth == 0:
+        raise SimlocError(f"{root}: every depth pixel of the {len(refs)} frames of the {cfg.split} split is invalid "
+                          f"(0 or 65535) or beyond --max-depth {cfg.max_depth} m; nothing to fuse")
+    fused_triangles = len(mesh.triangles)
+    if fused_triangles == 0:
+        raise SimlocError(f"{root}: fusing {with_depth} frames gave no surface (check the poses, --voxel-size and "
+                          f"--trunc; open3d-cpu 0.19.0 is the version known to work)")
+    mesh = decimate(mesh, cfg.max_triangles)
+    V = np.asarray(mesh.vertices, np.float64)
+    F = np.asarray(mesh.triangles, np.int64)
+    C = np.asarray(mesh.vertex_colors, np.float64)
+    atomic_write_bytes(out, mesh_to_ply_bytes(V, F, C))
+    o3d = import_open3d()
+
+    info = {
+        "format": TWIN_FORMAT,
+        "simloc_version": simloc.__version__,
+        "mesh": out.name,
+        "source": {"data": str(root.resolve()), "split": cfg.split, "scene": (manifest or {}).get("scene"),
+                   "sequences": sorted({r.sequence for r in refs})},
+        "world_frame": world_frame_from_manifest(manifest, root),
+        "frames_used": len(refs),
+        "frames_with_depth": with_depth,
+        "every": cfg.every,
+        "voxel_size": cfg.voxel_size,
+        "trunc": cfg.trunc,
+        "max_depth": cfg.max_depth,
+        "max_triangles": cfg.max_triangles,
+        "fused_triangles": fused_triangles,
+        "triangles": int(len(F)),
+        "vertices": int(len(V)),
+        "bounds": [V.min(0).round(6).tolist(), V.max(0).round(6).tolist()],
+        "colour": "colour image (registered rig)" if rig.registered
+        else "colour camera through T_color_depth and colour intrinsics",
+        "camera": rig.to_json(),
+        "open3d_version": o3d.__version__,
+        "fuse_seconds": round(fuse_s, 3),
+        "fuse_fps": round(len(refs) / fuse_s, 2) if fuse_s > 0 else None,
+        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    }
+    atomic_write_json(twin_json_path(out), info)
+    return info
