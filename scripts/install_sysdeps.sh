@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian packages the project needs when they are missing: OSMesa for headless
 # rendering (libosmesa6), Mesa's EGL (libegl1, libegl-mesa0) for `--gl egl`, and libusb-1.0-0,
-# which the open3d-cpu wheel links against (`--refine icp`).
+# which the open3d-cpu wheel links against (`simloc reconstruct`, `--refine icp`).
 set -euo pipefail
 missing=()
 for pkg in libosmesa6 libegl1 libegl-mesa0 libgl1 libusb-1.0-0; do

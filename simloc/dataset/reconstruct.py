@@ -149,7 +149,7 @@ class ColorToDepth:
         return np.where(inside, depth, 0.0).astype(np.float32), out
 
 
-def _load(ref: FrameRef, rig: CameraRig) -> tuple:
+def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig) -> tuple:
     depth = read_depth_png(ref.depth_path, rig.depth_scale)
     if depth.shape != (rig.height, rig.width):
         raise DatasetFormatError(f"{ref.depth_path}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
@@ -158,7 +158,7 @@ def _load(ref: FrameRef, rig: CameraRig) -> tuple:
     if rig.registered and color.shape[:2] != depth.shape:
         raise DatasetFormatError(f"{ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]} but the rig "
                                  f"is registered to the {rig.width}x{rig.height} depth image")
-    return depth, color, read_pose(ref.pose_path)
+    return depth, color, T_world_cam
 
 
 def import_open3d():
@@ -227,15 +227,18 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     rig = read_rig(root)
     manifest = read_manifest(root)
     refs = list_frames(root, cfg.split, cfg.every)
+    poses = [read_pose(r.pose_path) for r in refs]  # every pose checked (rigid) before any fusion
 
     bar = tqdm(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress,
                dynamic_ncols=True)
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion
-        frames = pool.map(lambda r: _load(r, rig), refs)
-        mesh, with_depth = fuse_frames(frames, rig, cfg.voxel_size, cfg.trunc, cfg.max_depth, bar.update)
+    try:
+        with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion
+            frames = pool.map(lambda rT: _load(*rT, rig), zip(refs, poses))
+            mesh, with_depth = fuse_frames(frames, rig, cfg.voxel_size, cfg.trunc, cfg.max_depth, bar.update)
+    finally:
+        bar.close()
     fuse_s = time.perf_counter() - t0
-    bar.close()
     if with_depth == 0:
         raise SimlocError(f"{root}: every depth pixel of the {len(refs)} frames of the {cfg.split} split is invalid "
                           f"(0 or 65535) or beyond --max-depth {cfg.max_depth} m; nothing to fuse")
