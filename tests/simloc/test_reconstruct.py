@@ -26,7 +26,7 @@ from simloc.format import (
     write_color_png,
 )
 from simloc.geometry import invert_rigid
-from tests.conftest import REALDATA, ROOT, run_cli
+from tests.conftest import ROOT, realdata, run_cli
 
 # kapture's 7-Scenes rig / ACE's datasets/setup_7scenes.py (LIRIS Kinect calibration), depth -> colour
 PUBLISHED_D_TO_RGB = np.array([
@@ -196,13 +196,13 @@ def test_real_7scenes_layout_and_quirks(tmp_path):
     assert np.median(plane_distance(m.vertices)) < 0.01
 
 
-@pytest.mark.skipif(not (REALDATA / "bundlefusion-structure").is_dir(), reason="real frames not present")
 def test_real_frames_with_poses(tmp_path):
-    """Opt-in: two real Structure Sensor frames (BundleFusion office3) with their poses."""
+    """Opt-in (SIMLOC_REALDATA): two real Structure Sensor frames (BundleFusion office3) with their poses."""
+    src = realdata("bundlefusion-structure")
     root = tmp_path / "office3"
     seq = root / "seq-01"
     seq.mkdir(parents=True)
-    for f in sorted((REALDATA / "bundlefusion-structure").glob("frame-*")):
+    for f in sorted(src.glob("frame-*")):
         os.symlink(f, seq / f.name)
     (root / "TrainSplit.txt").write_bytes(b"sequence1\r\n")
     write_camera_json(root / "camera.json", CameraRig(depth=PinholeIntrinsics(583.0, 583.0, 320.0, 240.0),

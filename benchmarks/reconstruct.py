@@ -1,0 +1,128 @@
+"""Digital-twin speed: TSDF fusion (`simloc reconstruct`) and rendering a twin, at 640x480.
+
+1. Integration only (frames decoded beforehand): Open3D's ScalableTSDFVolume at the default
+   voxel size, in a child process with idle OpenMP threads sleeping (OMP_WAIT_POLICY=PASSIVE,
+   what simloc sets) against the baseline of spinning ones (ACTIVE).
+2. End to end: `reconstruct()` (PNG decoding in threads, fusion, meshing, PLY writing).
+3. Rendering the twin (simloc's renderer, 640x480, colour + depth) at its full size and at
+   --max-triangles budgets, against the procedural `room` scene it was rendered from.
+Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
+640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
+
+    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def child_integrate(data: str, frames: int) -> float:
+    """frames/s of fuse_frames over `frames` preloaded frames of the train split."""
+    from simloc.dataset.reconstruct import _load, fuse_frames, list_frames
+    from simloc.format import read_pose, read_rig
+
+    rig = read_rig(data)
+    refs = list_frames(Path(data), "train", 1)[:frames]
+    loaded = [_load(r, read_pose(r.pose_path), rig) for r in refs]
+    t0 = time.perf_counter()
+    mesh, _ = fuse_frames(loaded, rig, 0.01, 0.04, 4.0)
+    return len(loaded) / (time.perf_counter() - t0)
+
+
+def integrate_fps(data: str, frames: int, policy: str) -> float:
+    env = {**os.environ, "OMP_WAIT_POLICY": policy, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, __file__, "--child", data, "--frames", str(frames)], env=env,
+                       capture_output=True, text=True, check=True)
+    return float(p.stdout.strip().splitlines()[-1])
+
+
+def render_fps(geometry, poses, K, n: int = 30) -> float:
+    from simloc.render.renderer import Renderer
+
+    r = Renderer(geometry, 640, 480)
+    r.render(poses[0], K)
+    t0 = time.perf_counter()
+    for T in poses[:n]:
+        r.render(T, K)
+    dt = time.perf_counter() - t0
+    r.close()
+    return min(n, len(poses)) / dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.child:
+        print(child_integrate(a.child, a.frames))
+        return
+    from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
+    from simloc.format import read_pose, read_rig
+    from simloc.scene.build import build_scene
+    from simloc.scene.library import resolve_scene
+
+    tmp = tempfile.TemporaryDirectory()
+    data = a.data
+    if data is None:
+        data = str(Path(tmp.name) / "room")
+        subprocess.run([sys.executable, "-m", "simloc", "render", "--scene", "room", "--frames", str(2 * a.frames),
+                        "--sequences", "2", "--test-sequences", "1", "--out", data, "--no-progress"],
+                       check=True, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
+          f"data {data}, {a.frames} frames of 640x480")
+    res = {}
+    for policy in ("ACTIVE", "PASSIVE"):
+        res[f"integrate_{policy}"] = statistics.median(integrate_fps(data, a.frames, policy) for _ in range(a.repeats))
+    print(f"integration only, OMP_WAIT_POLICY=ACTIVE (baseline): {res['integrate_ACTIVE']:.1f} frames/s")
+    print(f"integration only, OMP_WAIT_POLICY=PASSIVE (simloc):  {res['integrate_PASSIVE']:.1f} frames/s "
+          f"({res['integrate_PASSIVE'] / res['integrate_ACTIVE']:.1f}x)")
+
+    twin = Path(tmp.name) / "twin.ply"
+    e2e = []
+    for _ in range(a.repeats):
+        info = reconstruct(ReconstructConfig(data=data, out=str(twin), max_triangles=0, force=True,
+                                             progress=False))
+        e2e.append(info["fuse_fps"])
+    n_used = info["frames_used"]
+    res["end_to_end"] = statistics.median(e2e)
+    print(f"end to end (decode + fuse), {n_used} frames: {res['end_to_end']:.1f} frames/s; "
+          f"{info['fused_triangles']} triangles")
+
+    rig = read_rig(data)
+    K = rig.depth.matrix()
+    poses = [read_pose(p) for p in sorted((Path(data) / "seq-02").glob("*.pose.txt"))][::5]
+    res["render_room"] = statistics.median(render_fps(build_scene(resolve_scene("room")).geometry, poses, K)
+                                           for _ in range(a.repeats))
+    print(f"render room scene (baseline): {res['render_room']:.1f} frames/s")
+    full = info["fused_triangles"]
+    for budget in [0, 600_000, 300_000, 150_000]:
+        if budget and budget >= full:
+            continue
+        path = Path(tmp.name) / f"twin_{budget}.ply"
+        i = reconstruct(ReconstructConfig(data=data, out=str(path), max_triangles=budget, force=True,
+                                          progress=False))
+        g = build_scene(resolve_scene(str(path))).geometry
+        fps = statistics.median(render_fps(g, poses, K) for _ in range(a.repeats))
+        res[f"render_twin_{i['triangles']}"] = fps
+        print(f"render twin, {i['triangles']} triangles (--max-triangles {budget}): {fps:.1f} frames/s "
+              f"({fps / res['render_room']:.2f}x the room scene)")
+    print(json.dumps({k: round(v, 2) for k, v in res.items()}))
+
+
+if __name__ == "__main__":
+    main()
