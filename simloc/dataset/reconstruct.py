@@ -1,7 +1,7 @@
 """Digital twins: TSDF fusion of a dataset's RGB-D frames into a coloured triangle mesh in the
 dataset's own world frame (`simloc reconstruct`), written as PLY with a `TWIN.json` beside it.
 
-Fusion is Open3D's `ScalableTSDFVolume` (open3d-cpu 0.19.0; DESIGN §7: 0.20.0 integrates
+Fusion is Open3D's `ScalableTSDFVolume` (open3d-cpu 0.19.0, pinned: 0.20.0 integrates
 nothing). Depth is the dataset's depth PNG (millimetres, 0 and 65535 invalid), poses are the
 depth camera's camera-to-world. Colour comes from the colour camera: registered rigs use the
 colour image as it is; otherwise every depth pixel is moved into the colour camera with

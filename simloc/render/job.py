@@ -189,6 +189,9 @@ def _view_setup(cfg: RenderConfig, spec, replay):
         return None, {}
     if cfg.jitter:
         twin.parse_jitter(cfg.jitter)
+    if spec.twin and cfg.trajectory_align:
+        raise SimlocError(f"--trajectory-align: {spec.source} is a digital twin, whose poses are its source's "
+                          f"({spec.twin.get('world_frame')}); aligning would move them out of that frame")
     if not 0.0 <= cfg.max_unobserved <= 1.0:
         raise SimlocError(f"--max-unobserved {cfg.max_unobserved}: expected a share between 0 and 1")
     ident = {}

@@ -273,7 +273,8 @@ def test_unwritable_output_is_refused_before_fusing(tmp_path):
 @pytest.mark.parametrize("order", ["torch,open3d,gl", "gl,open3d", "open3d,gl,torch"])
 def test_open3d_runs_beside_pyrender_and_torch_in_one_process(order):
     """Fusion (Open3D) and rendering (pyrender on OSMesa) both work in one process, with torch
-    imported before or after (the only order constraint stays torch before OpenGL, DESIGN §6)."""
+    imported before or after (the one order rule stays: torch before OpenGL, as triton's LLVM and
+    Mesa's llvmpipe clash)."""
     code = f"""
 import numpy as np
 for step in {order.split(",")!r}:

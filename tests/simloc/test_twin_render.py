@@ -147,7 +147,8 @@ def test_bad_render_options_are_refused_in_one_line(small_dataset, room_twin, tm
     traj = ["--trajectory", small_dataset / "seq-01"]
     for extra, word in ((["--jitter", "0.2m,15deg"], "--trajectory"), ([*traj, "--jitter", "abc"], "--jitter"),
                         ([*traj, "--jitter", "0.1m,5deg", "--max-unobserved", 1.5], "--max-unobserved"),
-                        ([*traj, "--copies", 0], "--copies"), ([*traj, "--scale", 2], "twin")):
+                        ([*traj, "--copies", 0], "--copies"), ([*traj, "--scale", 2], "twin"),
+                        ([*traj, "--trajectory-align"], "twin")):
         p = run_cli(*base, *extra, "--out", tmp_path / "x", check=False)
         lines = p.stderr.strip().splitlines()
         assert p.returncode == 2 and len(lines) == 1 and word in lines[0], p.stderr
