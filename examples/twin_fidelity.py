@@ -125,15 +125,19 @@ def main() -> None:
             "frames": len(rows),
             "median_abs_depth_error_m": float(np.median(e)) if len(e) else None,
             "within_5cm": float(np.mean(e < 0.05)) if len(e) else None,
+            "mean_abs_depth_error_m": float(np.mean(e)) if len(e) else None,
+            "p90_abs_depth_error_m": float(np.percentile(e, 90)) if len(e) else None,
             "coverage_median": float(np.median(cov)), "coverage_mean": float(np.mean(cov)),
             "frames_with_coverage_over_0.5": float(np.mean(cov > 0.5)),
             "psnr_db_median": float(np.median(psnr)) if len(psnr) else None,
         }
         (out / "fidelity.json").write_text(json.dumps({"summary": summary, "frames": rows}, indent=1) + "\n")
-        md = ["| frames | coverage (median / mean) | median abs depth error | within 5 cm | colour PSNR (median) |",
+        md = ["| frames | coverage (median / mean) | abs depth error (median / 90 % / mean) | within 5 cm "
+              "| colour PSNR (median) |",
               "|---|---|---|---|---|",
               f"| {len(rows)} | {summary['coverage_median']:.1%} / {summary['coverage_mean']:.1%} | "
-              f"{1000 * summary['median_abs_depth_error_m']:.1f} mm | {summary['within_5cm']:.1%} | "
+              f"{1000 * summary['median_abs_depth_error_m']:.1f} / {1000 * summary['p90_abs_depth_error_m']:.1f} / "
+              f"{1000 * summary['mean_abs_depth_error_m']:.1f} mm | {summary['within_5cm']:.1%} | "
               f"{summary['psnr_db_median']:.1f} dB |"]
         (out / "fidelity.md").write_text("\n".join(md) + "\n")
         if best is not None:
