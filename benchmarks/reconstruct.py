@@ -9,7 +9,7 @@
 Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
 640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
 
-    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3]
+    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3] [--parts integrate,e2e,render]
 """
 
 from __future__ import annotations
@@ -66,6 +66,7 @@ def main() -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--parts", default="integrate,e2e,render", help="which measurements, comma-separated")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
@@ -86,41 +87,50 @@ def main() -> None:
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}; "
           f"data {data}, {a.frames} frames of 640x480")
     res = {}
-    for policy in ("ACTIVE", "PASSIVE"):
+    parts = set(a.parts.split(","))
+    for policy in ("ACTIVE", "PASSIVE") if "integrate" in parts else ():
         res[f"integrate_{policy}"] = statistics.median(integrate_fps(data, a.frames, policy) for _ in range(a.repeats))
-    print(f"integration only, OMP_WAIT_POLICY=ACTIVE (baseline): {res['integrate_ACTIVE']:.1f} frames/s")
-    print(f"integration only, OMP_WAIT_POLICY=PASSIVE (simloc):  {res['integrate_PASSIVE']:.1f} frames/s "
-          f"({res['integrate_PASSIVE'] / res['integrate_ACTIVE']:.1f}x)")
+    if "integrate" in parts:
+        print(f"integration only, OMP_WAIT_POLICY=ACTIVE (baseline): {res['integrate_ACTIVE']:.1f} frames/s")
+        print(f"integration only, OMP_WAIT_POLICY=PASSIVE (simloc):  {res['integrate_PASSIVE']:.1f} frames/s "
+              f"({res['integrate_PASSIVE'] / res['integrate_ACTIVE']:.1f}x)")
 
     twin = Path(tmp.name) / "twin.ply"
     e2e = []
-    for _ in range(a.repeats):
+    for _ in range(a.repeats if "e2e" in parts else 1):
         info = reconstruct(ReconstructConfig(data=data, out=str(twin), max_triangles=0, force=True,
                                              progress=False))
         e2e.append(info["fuse_fps"])
-    n_used = info["frames_used"]
+    n_used, full = info["frames_used"], info["fused_triangles"]
     res["end_to_end"] = statistics.median(e2e)
-    print(f"end to end (decode + fuse), {n_used} frames: {res['end_to_end']:.1f} frames/s; "
+    once = "" if "e2e" in parts else "(one run) "
+    print(f"{once}end to end (decode + fuse), {n_used} frames: {res['end_to_end']:.1f} frames/s; "
           f"{info['fused_triangles']} triangles")
 
+    if "render" not in parts:
+        print(json.dumps({k: round(v, 2) for k, v in res.items()}))
+        return
     rig = read_rig(data)
     K = rig.depth.matrix()
     poses = [read_pose(p) for p in sorted((Path(data) / "seq-02").glob("*.pose.txt"))][::5]
-    res["render_room"] = statistics.median(render_fps(build_scene(resolve_scene("room")).geometry, poses, K)
-                                           for _ in range(a.repeats))
-    print(f"render room scene (baseline): {res['render_room']:.1f} frames/s")
-    full = info["fused_triangles"]
-    for budget in [0, 600_000, 300_000, 150_000]:
+    variants = {"room scene (baseline)": build_scene(resolve_scene("room")).geometry}
+    for budget in [0, 600_000, 400_000, 200_000, 100_000]:
         if budget and budget >= full:
             continue
         path = Path(tmp.name) / f"twin_{budget}.ply"
         i = reconstruct(ReconstructConfig(data=data, out=str(path), max_triangles=budget, force=True,
                                           progress=False))
-        g = build_scene(resolve_scene(str(path))).geometry
-        fps = statistics.median(render_fps(g, poses, K) for _ in range(a.repeats))
-        res[f"render_twin_{i['triangles']}"] = fps
-        print(f"render twin, {i['triangles']} triangles (--max-triangles {budget}): {fps:.1f} frames/s "
-              f"({fps / res['render_room']:.2f}x the room scene)")
+        variants[f"twin, {i['triangles']} triangles (--max-triangles {budget})"] = \
+            build_scene(resolve_scene(str(path))).geometry
+    # rounds interleave the variants, so that the machine's drift hits them alike
+    fps = {k: [] for k in variants}
+    for _ in range(a.repeats):
+        for k, g in variants.items():
+            fps[k].append(render_fps(g, poses, K))
+    base = statistics.median(fps["room scene (baseline)"])
+    for k, v in fps.items():
+        res["render " + k] = statistics.median(v)
+        print(f"render {k}: {statistics.median(v):.1f} frames/s ({statistics.median(v) / base:.2f}x the room scene)")
     print(json.dumps({k: round(v, 2) for k, v in res.items()}))
 
 
