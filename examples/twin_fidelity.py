@@ -7,7 +7,7 @@ drawn at the frame's pose with the ideal sensor (`simloc render --scene TWIN --t
 and compared with the held-out frame: coverage (share of the frame's valid depth pixels where the
 twin has a surface), median absolute depth error (metres) and share within 5 cm on covered pixels
 (against depth.ideal.png when the dataset has it, else depth.png), and colour PSNR (dB) on covered
-pixels. Writes OUT/fidelity.json, OUT/fidelity.md and OUT/twin_vs_real.png (a test frame beside
+pixels. Writes OUT/fidelity.json, OUT/fidelity.csv and OUT/twin_vs_real.png (a test frame beside
 the twin's render at the same pose, colour and depth).
 """
 
@@ -132,14 +132,8 @@ def main() -> None:
             "psnr_db_median": float(np.median(psnr)) if len(psnr) else None,
         }
         (out / "fidelity.json").write_text(json.dumps({"summary": summary, "frames": rows}, indent=1) + "\n")
-        md = ["| frames | coverage (median / mean) | abs depth error (median / 90 % / mean) | within 5 cm "
-              "| colour PSNR (median) |",
-              "|---|---|---|---|---|",
-              f"| {len(rows)} | {summary['coverage_median']:.1%} / {summary['coverage_mean']:.1%} | "
-              f"{1000 * summary['median_abs_depth_error_m']:.1f} / {1000 * summary['p90_abs_depth_error_m']:.1f} / "
-              f"{1000 * summary['mean_abs_depth_error_m']:.1f} mm | {summary['within_5cm']:.1%} | "
-              f"{summary['psnr_db_median']:.1f} dB |"]
-        (out / "fidelity.md").write_text("\n".join(md) + "\n")
+        keys = [k for k in summary if k not in ("real", "twin", "split")]
+        (out / "fidelity.csv").write_text(",".join(keys) + "\n" + ",".join(str(summary[k]) for k in keys) + "\n")
         if best is not None:
             figure(best[1], best[2], out / "twin_vs_real.png", f"{best[3]} (coverage {best[0]:.0%})")
     print(json.dumps(summary, indent=1))
