@@ -48,7 +48,7 @@ from simloc.format.manifest import world_frame_from_manifest
 from simloc.geometry import invert_rigid
 from simloc.scene.meshes import TWIN_FORMAT, twin_json_path
 
-DEFAULT_MAX_TRIANGLES = 400_000  # render cost grows with triangles; see BENCHMARKS.md (reconstruct)
+DEFAULT_MAX_TRIANGLES = 400_000  # a room-sized twin then renders at 25 frames/s at 640x480 (BENCHMARKS.md)
 SPLITS = ("train", "test", "all")
 
 
