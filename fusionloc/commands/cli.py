@@ -72,6 +72,12 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
     """Options shared by `train` and `protocol`."""
     if per_run:
         p.add_argument("--data", required=True, help="scene folder in the 7-Scenes layout")
+        p.add_argument("--extra-train", action="append", default=[], metavar="DIR",
+                       help="extra training data in --data's world frame (repeatable), e.g. renders of its "
+                            "digital twin; its manifest must name --data's world frame")
+        p.add_argument("--extra-ratio", type=float, default=None,
+                       help="share of every batch drawn from --extra-train data, in [0, 1) "
+                            "(default: in proportion to their frames)")
         p.add_argument("--model", default="fusionloc",
                        help="fusionloc, pointnet_pose, depth_posenet, posenet, rgbd_posenet")
         p.add_argument("--out", default=None, help="run folder (default: runs/<scene>-<model>)")
@@ -177,7 +183,8 @@ def train_config_from_args(a: argparse.Namespace):
         workers=a.workers, seed=a.seed, init=getattr(a, "init", None),
         resume=getattr(a, "resume", False), force=getattr(a, "force", False),
         progress=not a.no_progress,
-        model_config=mcfg, data_config=dcfg)
+        model_config=mcfg, data_config=dcfg,
+        extra_train=list(getattr(a, "extra_train", None) or []), extra_ratio=getattr(a, "extra_ratio", None))
 
 
 def cmd_train(a) -> int:

@@ -14,12 +14,13 @@ into every batch in a given share.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from torch.utils.data import ConcatDataset, Sampler
+from torch.utils.data import Dataset, Sampler
 
 from fusionloc.data.dataset import DataConfig, PoseDataset
 from fusionloc.data.poses import PoseNormalization
@@ -71,19 +72,44 @@ def open_extras(data: str | Path, extras: list[str | Path], skip_bad: bool = Fal
     return readers, extra_sources(extras, [len(r) for r in readers], wfs)
 
 
+class MixedDataset(Dataset):
+    """The real dataset followed by the extra ones, indexed 0..len-1 (real first), by an index or
+    an (epoch, index) key as `MixedBatchSampler` yields them (so persistent DataLoader workers draw
+    fresh crops and points each epoch)."""
+
+    def __init__(self, parts: list[PoseDataset]):
+        self.datasets = list(parts)
+        self.starts = np.cumsum([0] + [len(d) for d in self.datasets]).tolist()
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return self.starts[-1]
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+        for d in self.datasets:
+            d.set_epoch(epoch)
+
+    def __getitem__(self, key):
+        epoch, i = (int(key[0]), int(key[1])) if isinstance(key, tuple) else (self.epoch, int(key))
+        k = bisect.bisect_right(self.starts, i) - 1
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self.datasets[k][(epoch, i - self.starts[k])]
+
+
 def mixed_train_set(real: PoseDataset, extra_readers: list[SevenScenesReader], cfg: DataConfig,
-                    normalization: PoseNormalization) -> ConcatDataset:
-    """ConcatDataset([real, *extras]); the extras use the real dataset's inputs, seed and
+                    normalization: PoseNormalization) -> MixedDataset:
+    """MixedDataset([real, *extras]); the extras use the real dataset's inputs, seed and
     `normalization` (fitted on --data alone), so their targets are in the same normalised frame."""
     parts = [real] + [PoseDataset(r, real.inputs, cfg, normalization, train=True, seed=real.seed)
                       for r in extra_readers]
-    return ConcatDataset(parts)
+    return MixedDataset(parts)
 
 
-def set_epoch(dataset: ConcatDataset, sampler: MixedBatchSampler, epoch: int) -> None:
+def set_epoch(dataset: MixedDataset, sampler: MixedBatchSampler, epoch: int) -> None:
     """Fresh crops and points (every part) and a fresh shuffle (the sampler) for `epoch`."""
-    for d in dataset.datasets:
-        d.set_epoch(epoch)
+    dataset.set_epoch(epoch)
     sampler.set_epoch(epoch)
 
 
@@ -106,7 +132,7 @@ class MixedBatchSampler(Sampler):
     """
 
     def __init__(self, n_real: int, n_extra: int, batch_size: int, ratio: float | None = None, seed: int = 0,
-                 drop_last: bool = False, rank: int = 0, world: int = 1):
+                 drop_last: bool = False, rank: int = 0, world: int = 1, keys: bool = False):
         if n_real <= 0:
             raise ConfigError("the training split has no frame")
         if batch_size <= 0:
@@ -118,6 +144,7 @@ class MixedBatchSampler(Sampler):
         if self.ratio > 0 and math.ceil(self.ratio * self.batch_size - 1e-9) >= self.batch_size:
             raise ConfigError(f"--extra-ratio {self.ratio} leaves no real frame in some batches of {batch_size}")
         self.seed, self.drop_last, self.rank, self.world = int(seed), bool(drop_last), int(rank), int(world)
+        self.keys = bool(keys)  # yield (epoch, index) keys instead of indices
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -157,5 +184,5 @@ class MixedBatchSampler(Sampler):
                     cycle, pos = rng.permutation(self.n_extra), 0
                 idx.append(self.n_real + int(cycle[pos]))
                 pos += 1
-            batches.append([int(i) for i in rng.permutation(idx)])
+            batches.append([(self.epoch, int(i)) if self.keys else int(i) for i in rng.permutation(idx)])
         yield from batches[self.rank::self.world]

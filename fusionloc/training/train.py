@@ -28,6 +28,7 @@ from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 from tqdm import tqdm
 
+from fusionloc.data import extra
 from fusionloc.data.dataset import DataConfig, EpochSampler, PoseDataset, worker_init
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
@@ -77,6 +78,8 @@ class TrainConfig:
     progress: bool = True
     model_config: ModelConfig = field(default_factory=ModelConfig)
     data_config: DataConfig = field(default_factory=DataConfig)
+    extra_train: list = field(default_factory=list)  # extra training datasets in --data's world frame
+    extra_ratio: float | None = None  # their share of each batch; None = in proportion to their frames
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -179,6 +182,8 @@ class Trainer:
         ck = self.resume_ckpt
         self.norm = (PoseNormalization.from_dict(ck["normalization"]) if ck
                      else PoseNormalization.fit(self.reader.poses[:, :3, 3]))
+        self.extra_readers, self.extra_sources = (extra.open_extras(cfg.data, cfg.extra_train, dcfg.skip_bad)
+                                                  if cfg.extra_train else ([], []))
         # validation is sharded over the ranks: this rank's every world-th frame
         shard = list(range(self.rank, len(val_reader), self.world))
         self.val_reader = val_reader.subset(shard) if shard else None
@@ -202,6 +207,9 @@ class Trainer:
         inputs = model.inputs
         self.train_ds = PoseDataset(self.reader, inputs, cfg.data_config, self.norm, train=True,
                                     seed=cfg.seed)
+        self.n_real = len(self.train_ds)
+        if self.extra_readers:  # real + extra frames, normalised with --data's normalisation
+            self.train_ds = extra.mixed_train_set(self.train_ds, self.extra_readers, cfg.data_config, self.norm)
         val_cfg = copy.deepcopy(cfg.data_config)
         self.val_ds = (PoseDataset(self.val_reader, inputs, val_cfg, self.norm, train=False,
                                    seed=cfg.seed) if self.val_reader is not None else None)
@@ -234,6 +242,15 @@ class Trainer:
         carried by each key so that persistent workers draw fresh crops and points."""
         cfg = self.cfg
         g = torch.Generator().manual_seed(cfg.seed)
+        if self.extra_readers:
+            self.sampler = extra.MixedBatchSampler(
+                self.n_real, len(self.train_ds) - self.n_real, cfg.batch_size, cfg.extra_ratio, seed=cfg.seed,
+                drop_last=self.n_real >= 2 * cfg.batch_size, rank=self.rank, world=self.world, keys=True)
+            self.loader = DataLoader(
+                self.train_ds, batch_sampler=self.sampler, num_workers=cfg.workers, worker_init_fn=worker_init,
+                generator=g, persistent_workers=cfg.workers > 0 and cfg.data_config.cache,
+                pin_memory=self.device.type == "cuda")
+            return
         if dist.is_initialized():
             base = DistributedSampler(self.train_ds, num_replicas=self.world, rank=self.rank,
                                       shuffle=True, seed=cfg.seed, drop_last=False)
@@ -260,13 +277,20 @@ class Trainer:
                 "world_size": self.world, "train_frames": len(self.train_ds),
                 "val_frames": self.val_frames, "validation": self.split_info,
                 "model_selection_on_test": self.cfg.val_split == "test",
-                "pretrained_used": self.weights})
+                "pretrained_used": self.weights, **self._extra_record()})
             self.metrics_log = MetricsLog(self.out / "metrics.csv",
                                           keep_epochs=self.start_epoch if self.cfg.resume else None)
             self.tb = tensorboard_writer(self.out)
         if self.cfg.val_split == "test":
             log.warning("best.pt is selected on the test split (--val-split test); its test "
                         "error is not an unbiased estimate")
+
+    def _extra_record(self) -> dict:
+        """What config.json and checkpoints say about --extra-train (nothing without it)."""
+        if not self.extra_readers:
+            return {}
+        return {"extra_data": [e.to_dict() for e in self.extra_sources], "extra_ratio_used": self.sampler.ratio,
+                "real_train_frames": self.n_real}
 
     # ---- epoch -------------------------------------------------------------------------
     def train_epoch(self, epoch: int) -> dict:
@@ -338,7 +362,7 @@ class Trainer:
             "scheduler": self.sched.state_dict(), "scaler": self.scaler.state_dict(),
             "epoch": epoch, "metrics": metrics, "best": self.best,
             "train_config": cfg.to_dict(), "seed": cfg.seed, "validation": self.split_info,
-            "pretrained_used": self.weights,
+            "pretrained_used": self.weights, **self._extra_record(),
         }
 
     def save(self, epoch: int, row: dict, metrics: dict, improved: bool) -> None:

@@ -109,3 +109,34 @@ def test_extras_use_the_normalisation_of_the_real_data(tmp_path):
     extra_t = torch.stack([ds[len(real) + k]["t"] for k in range(6)]).numpy()
     np.testing.assert_allclose(extra_t, readers[0].poses[:, :3, 3], atol=1e-5)
     assert PoseNormalization.fit(np.concatenate([reader.poses, readers[0].poses])[:, :3, 3]) != norm
+
+
+def test_train_with_extra_data_records_it(tmp_path):
+    """`fusionloc train --extra-train`: the normalisation is --data's, the extra frames join the
+    training set, config.json and the checkpoint name the extra data and the share used; another
+    world frame is refused (exit 2). The share per batch is proven on the sampler above."""
+    import warnings
+
+    from fusionloc.commands.cli import main
+    from fusionloc.models.checkpoint import load_checkpoint
+
+    warnings.simplefilter("ignore")
+    real = write_box_dataset(tmp_path / "box", 2, 1, frames=8, width=40, height=30, seed=1)
+    views = _with_manifest(write_box_dataset(tmp_path / "views", 1, 1, frames=16, width=40, height=30, seed=2),
+                           "folder:box")
+    tiny = ["--model", "pointnet_pose", "--epochs", "1", "--pretrained", "none", "--point-net", "small",
+            "--points", "64", "--batch-size", "4", "--workers", "0", "--no-progress", "--val-split", "test"]
+    out = tmp_path / "run"
+    assert main(["train", "--data", str(real), "--extra-train", str(views), "--extra-ratio", "0.5",
+                 "--out", str(out), *tiny]) == 0
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["extra_train"] == [str(views)] and cfg["extra_ratio_used"] == 0.5
+    assert cfg["extra_data"][0]["frames"] == 16 and cfg["extra_data"][0]["world_frame"] == "folder:box"
+    assert cfg["real_train_frames"] == 16 and cfg["train_frames"] == 32
+    reader = SevenScenesReader(real, "train")
+    np.testing.assert_allclose(cfg["normalization"]["mean"], reader.poses[:, :3, 3].mean(0), atol=1e-9)
+    ck = load_checkpoint(out / "last.pt")
+    assert ck["extra_data"] == cfg["extra_data"]
+    other = _with_manifest(write_box_dataset(tmp_path / "room", 1, 1, frames=4, width=40, height=30), "scene:room@1")
+    assert main(["train", "--data", str(real), "--extra-train", str(other), "--out", str(tmp_path / "r2"),
+                 *tiny]) == 2
