@@ -26,7 +26,7 @@ from fusionloc.data.dataset import DataConfig, PoseDataset
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError
-from simloc.format import read_manifest, world_frame_of
+from simloc.format import manifest_or_none, world_frame_of
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
             raise ConfigError(f"--extra-train {e}: dataset folder not found")
         got = world_frame_of(e)
         if got != want:
-            named = "its manifest names" if read_manifest(e) is not None else "it has no manifest.json, so it is in"
+            named = "its manifest names" if manifest_or_none(e) is not None else "it has no manifest.json, so it is in"
             raise ConfigError(f"--extra-train {e}: {named} world frame {got!r}, but --data {data} is in {want!r}; "
                               f"extra frames must share the training data's world frame (render them from a twin "
                               f"of --data: simloc reconstruct --data {data}, then simloc render --scene TWIN.ply)")
@@ -60,7 +60,7 @@ def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
 
 
 def extra_sources(extras: list[str | Path], frames: list[int], world_frames: list[str]) -> list[ExtraSource]:
-    return [ExtraSource(str(Path(e).resolve()), int(n), wf, (read_manifest(e) or {}).get("twin"))
+    return [ExtraSource(str(Path(e).resolve()), int(n), wf, (manifest_or_none(e) or {}).get("twin"))
             for e, n, wf in zip(extras, frames, world_frames)]
 
 

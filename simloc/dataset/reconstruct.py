@@ -36,9 +36,9 @@ from simloc.format import (
     atomic_write_bytes,
     atomic_write_json,
     list_sequence_frames,
+    manifest_or_none,
     read_color,
     read_depth_png,
-    read_manifest,
     read_pose,
     read_rig,
     sequence_dir_name,
@@ -225,7 +225,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
         raise SimlocError(f"--data {root}: dataset folder not found")
     check_output(out, cfg.force)
     rig = read_rig(root)
-    manifest = read_manifest(root)
+    manifest = manifest_or_none(root)
     refs = list_frames(root, cfg.split, cfg.every)
     poses = [read_pose(r.pose_path) for r in refs]  # every pose checked (rigid) before any fusion
 
