@@ -17,11 +17,14 @@ nav:
   - Sensors: sensors.md
   - Scenes: scenes.md
   - Dataset format: format.md
+  - Output folders and bad inputs: robustness.md
   - fusionloc: fusionloc.md
+  - Training: training.md
   - Depth-quality study: study.md
   - Synthetic then real: synthetic-then-real.md
   - Benchmarks: benchmarks.md
   - Development: development.md
+  - Testing: testing.md
   - API reference:
       - simloc: api/simloc.md
       - fusionloc: api/fusionloc.md
@@ -30,8 +33,6 @@ nav:
 not_in_nav: |
   fusionloc/demo_report.md
   study/*.md
-  *-notes.md
-  synthetic-then-real-twins.md
 
 validation:
   omitted_files: warn
