@@ -37,7 +37,7 @@ test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP)
-	$(BIN)/ruff check simloc fusionloc scenes tests benchmarks
+	$(BIN)/ruff check simloc fusionloc scenes tests benchmarks examples
 
 # The documentation site (MkDocs + Material, API reference by mkdocstrings) into site/;
 # --strict turns a broken link or a missing page into an error.

@@ -73,7 +73,7 @@ def _matches_type(value, t) -> bool:
     return isinstance(value, t)
 
 
-def _first_error(value, shape, where: str) -> tuple[str, str] | None:
+def _first_error(value, shape, where: str) -> tuple[str, str] | None:  # noqa: C901 (one branch per kind of shape)
     """(field path, message) of the first mismatch, or None."""
     if isinstance(shape, AnyOf):
         errors = [_first_error(value, s, where) for s in shape.options]

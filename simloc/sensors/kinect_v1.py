@@ -238,7 +238,7 @@ def _shadows_from_inv(inv: np.ndarray, fb: float) -> np.ndarray:
 
 # ---------------------------------------------------------------- the core
 
-def simulate(
+def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, each pinned by a test)
     depth_m: np.ndarray,
     K: np.ndarray,
     params: KinectV1Params,
