@@ -20,6 +20,7 @@ import numpy as np
 from fusionloc.errors import FusionlocError
 from fusionloc.experiments import study as study_module
 from simloc.errors import SimlocError
+from simloc.format.lock import acquire
 
 DEFAULTS_NOTE = "defaults are the paper's recipe"
 
@@ -195,7 +196,11 @@ def cmd_train(a) -> int:
     cfg = train_config_from_args(a)
     if not cfg.out:
         cfg.out = str(Path("runs") / f"{Path(a.data).resolve().name}-{a.model}")
-    best = train(cfg)
+    if int(os.environ.get("RANK", "0")) == 0:  # one lock per job: torchrun's ranks share the folder
+        with acquire(cfg.out, "fusionloc train --out"):
+            best = train(cfg)
+    else:
+        best = train(cfg)
     print(json.dumps({"out": cfg.out, "best": best}, indent=2))
     return 0
 
@@ -269,7 +274,8 @@ def cmd_protocol(a) -> int:
     from fusionloc.data.checks import check_output_dir
 
     check_output_dir(a.out)
-    path = run_protocol(a.root, models, cfg, a.out)
+    with acquire(a.out, "fusionloc protocol --out"):
+        path = run_protocol(a.root, models, cfg, a.out)
     print(path.read_text(), end="")
     return 0
 
@@ -330,9 +336,11 @@ def cmd_study(a) -> int:
     base = train_config_from_args(a)
     models = [m.strip() for m in a.models.split(",") if m.strip()]
     conditions = study_module.split_conditions(a.depth)
-    path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
-                                  workers_degrade=a.degrade_workers, labels=a.labels,
-                                  reference=a.reference, refine=a.refine, shard=a.shard)
+    # shards of one study (a job array) share its folder; anything else writes it alone
+    with acquire(a.out, "fusionloc study --out", shared=bool(a.shard)):
+        path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
+                                      workers_degrade=a.degrade_workers, labels=a.labels,
+                                      reference=a.reference, refine=a.refine, shard=a.shard)
     if a.shard and study_module.parse_shard(a.shard)[1] > 1:
         print(f"shard {a.shard} done; when every shard is, run: fusionloc study --collect {a.out}")
         return 0

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from simloc.dataset.reconstruct import DEFAULT_MAX_TRIANGLES, SPLITS, ReconstructConfig, reconstruct
+from simloc.format.lock import acquire
 
 NAME = "reconstruct"
 ORDER = 15
@@ -32,7 +35,10 @@ def run(args) -> int:
     cfg = ReconstructConfig(data=args.data, out=args.out, split=args.split, voxel_size=args.voxel_size,
                             trunc=args.trunc, every=args.every, max_depth=args.max_depth,
                             max_triangles=args.max_triangles, force=args.force, progress=not args.no_progress)
-    info = reconstruct(cfg)
+    out = Path(args.out)
+    # one writer per twin: a second reconstruct of the same mesh is refused while this one runs
+    with acquire(out.parent, "simloc reconstruct --out", name=f".simloc-{out.name}.lock"):
+        info = reconstruct(cfg)
     print(f"wrote {args.out}: {info['triangles']} triangles ({info['fused_triangles']} fused) from "
           f"{info['frames_used']} frames of the {cfg.split} split in {info['fuse_seconds']:.1f} s "
           f"({info['fuse_fps']:.1f} frames/s); world frame {info['world_frame']}")
