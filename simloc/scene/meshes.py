@@ -18,6 +18,7 @@ import trimesh
 from scipy import ndimage
 
 from simloc.errors import SimlocError
+from simloc.format.validate import check_shape
 from simloc.scene.extent import check_scene_extent
 from simloc.scene.shapes import Part, Solid
 from simloc.scene.spec import CameraSpec, LightSpec, MaterialSpec, ObjectSpec, SceneSpec, object_transform
@@ -28,6 +29,7 @@ CAMERA_MODES = ("auto", "inside", "outside")
 UP_AXES = ("auto", "z", "y")
 MAX_IMAGE_SIDE = 1024  # texels; larger textures are downscaled into the atlas
 TWIN_FORMAT = "simloc-twin"  # TWIN.json's "format": the mesh is a digital twin (simloc reconstruct)
+TWIN_SHAPE = {"world_frame": str, "source": {"data": str, "split?": str}, "bounds?": [[float]]}
 
 
 class MeshFileError(SimlocError):
@@ -157,6 +159,7 @@ def read_twin_info(mesh_path: str | Path) -> dict | None:
         raise MeshFileError(f"{p}: cannot parse the twin description ({e})") from None
     if not isinstance(info, dict) or info.get("format") != TWIN_FORMAT:
         return None
+    check_shape(info, TWIN_SHAPE, p)  # the fields a render of the twin reads
     return info
 
 

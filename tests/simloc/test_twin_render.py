@@ -152,3 +152,21 @@ def test_bad_render_options_are_refused_in_one_line(small_dataset, room_twin, tm
         p = run_cli(*base, *extra, "--out", tmp_path / "x", check=False)
         lines = p.stderr.strip().splitlines()
         assert p.returncode == 2 and len(lines) == 1 and word in lines[0], p.stderr
+
+
+def test_twin_json_of_the_wrong_shape_is_named(tmp_path):
+    """TWIN.json is shape-checked like manifest.json: a field of the wrong type is named."""
+    import json
+
+    import trimesh
+
+    from simloc.format import DatasetFormatError
+    from simloc.scene.meshes import TWIN_FORMAT, read_twin_info
+
+    mesh = tmp_path / "t.ply"
+    trimesh.creation.box().export(mesh)
+    (tmp_path / "t.json").write_text(json.dumps({"format": TWIN_FORMAT, "world_frame": 3, "source": {"data": "x"}}))
+    with pytest.raises(DatasetFormatError, match=r"t\.json: field 'world_frame': expected a string"):
+        read_twin_info(mesh)
+    (tmp_path / "t.json").write_text(json.dumps({"format": TWIN_FORMAT, "world_frame": "w", "source": {"data": "x"}}))
+    assert read_twin_info(mesh)["world_frame"] == "w"
