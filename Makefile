@@ -22,7 +22,7 @@ venv: $(STAMP)
 
 # The main job on its defaults: a Kinect-like room dataset at 640x480 (data/room, 50 s on
 # 2 cores), then the whole learning pipeline at a CPU-friendly size (runs/demo/report.md,
-# 12.5 minutes on 2 cores). Both steps resume where a killed run stopped.
+# 14 minutes on 2 cores, measured beside another job). Both steps resume where a killed run stopped.
 demo: $(STAMP)
 	$(BIN)/simloc render --scene room --frames 2000 --resume
 	$(BIN)/fusionloc demo --out runs/demo
