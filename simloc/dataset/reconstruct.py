@@ -16,7 +16,6 @@ pyrender/OSMesa in one process in either import order (tests/simloc/test_reconst
 from __future__ import annotations
 
 import datetime
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -162,10 +161,13 @@ def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig) -> tuple:
 
 
 def import_open3d():
-    """Import Open3D with idle OpenMP threads sleeping, not spinning: on this loaded 2-core machine a
-    spinning runtime made integration 7x slower (212 vs 30 ms per 640x480 frame, BENCHMARKS.md).
-    The setting must be in the environment before the OpenMP runtime starts; the user's own wins."""
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    """Import Open3D with OpenMP's own wait policy unless the user set OMP_WAIT_POLICY.
+
+    Measured on the 2-core machine (BENCHMARKS.md): with both cores free, `simloc reconstruct` of
+    1334 640x480 frames ran at 38.9 frames/s with spinning threads (ACTIVE) and 25.9 with sleeping
+    ones (PASSIVE); with other jobs on the cores, sleeping threads were 13-15x faster. So a shared
+    machine should set OMP_WAIT_POLICY=PASSIVE; the setting must be in the environment before the
+    OpenMP runtime starts."""
     import open3d
 
     return open3d
