@@ -22,10 +22,8 @@ from fusionloc.data.poses import PoseNormalization, qexp, qlog
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import ROOM, write_box_dataset
 from fusionloc.models.checkpoint import load_checkpoint
+from tests.fusionloc.conftest import TINY
 
-TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
-        "32", "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size",
-        "8", "--workers", "0", "--lr", "1e-3", "--no-progress"]
 EPOCHS = 4
 
 

@@ -18,10 +18,7 @@ from fusionloc.data.testing import write_box_dataset
 from fusionloc.evaluation.report import make_table
 from fusionloc.models.checkpoint import load_checkpoint
 from fusionloc.training.splits import validation_split
-
-TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
-        "32", "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size",
-        "8", "--workers", "0", "--lr", "1e-3", "--no-progress"]
+from tests.fusionloc.conftest import TINY
 
 
 @pytest.fixture(autouse=True)
