@@ -64,13 +64,17 @@ def dataset_info(root: Path) -> dict:
 def selection_info(ckpt: dict, path: str) -> dict:
     """How the checkpoint was chosen and initialised, for metrics.json and the reports:
     checkpoint_kind (best / last / the file's stem), val_split, model_selection_on_test,
-    pretrained_used (checkpoints written before these were recorded: 'unknown')."""
+    pretrained_used (checkpoints written before these were recorded: 'unknown'), and the extra
+    training data (`--extra-train`: extra_data, a list of {path, frames, world_frame, twin}, empty
+    without it, and extra_ratio_used)."""
     tc = ckpt.get("train_config") or {}
     val_split = tc.get("val_split", "unknown")
     return {"checkpoint_kind": Path(path).stem, "val_split": val_split,
             "model_selection_on_test": val_split == "test",
             "validation": ckpt.get("validation"),
-            "pretrained_used": ckpt.get("pretrained_used", "unknown")}
+            "pretrained_used": ckpt.get("pretrained_used", "unknown"),
+            "extra_data": ckpt.get("extra_data") or [],
+            "extra_ratio_used": ckpt.get("extra_ratio_used")}
 
 
 def evaluate(cfg: EvalConfig) -> dict:

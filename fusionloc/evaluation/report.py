@@ -75,6 +75,8 @@ def collect(paths: list[str | Path]) -> list[dict]:
                      "val_split": m.get("val_split", "unknown"),
                      "model_selection_on_test": bool(m.get("model_selection_on_test", False)),
                      "pretrained_used": m.get("pretrained_used", "unknown"),
+                     "extra_train": extra_train_text(m.get("extra_data")),
+                     "extra_ratio_used": m.get("extra_ratio_used"),
                      "median_translation_m": m["median_translation_m"],
                      "median_rotation_deg": m["median_rotation_deg"],
                      "mean_translation_m": m["mean_translation_m"],
@@ -84,6 +86,20 @@ def collect(paths: list[str | Path]) -> list[dict]:
                      "frames": m.get("frames"), "source": str(f),
                      "_path": ds.get("path")})
     return pair_last(rows)
+
+
+def extra_train_text(extra) -> str:
+    """metrics.json's extra_data as one report cell: 'PATH (N frames, twin of SRC); ...', '' without."""
+    parts = []
+    for e in extra or []:
+        if not isinstance(e, dict):
+            continue
+        twin = e.get("twin") or {}
+        src = twin.get("source") if isinstance(twin, dict) else None
+        src = src.get("data") if isinstance(src, dict) else src
+        parts.append(f"{e.get('path', '?')} ({e.get('frames', '?')} frames"
+                     + (f", twin of {src}" if src else "") + ")")
+    return "; ".join(parts)
 
 
 LAST_KEYS = ("median_translation_m", "median_rotation_deg", "epoch")
@@ -132,6 +148,11 @@ def table_notes(rows: list[dict]) -> str:
     if any(r.get("model_selection_on_test") for r in rows):
         lines.append(f"{TEST_MARK} best.pt selected on the test split (`--val-split test`): "
                      "its test error is optimistic.")
+    extra = sorted({(r["model"], r.get("extra_train") or "", r.get("extra_ratio_used")) for r in rows
+                    if r.get("extra_train")})
+    for m, what, ratio in extra:
+        share = f", {100 * float(ratio):.0f} % of each batch" if ratio is not None else ""
+        lines.append(f"{LABELS.get(m, m)} trained with extra data (`--extra-train`): {what}{share}.")
     init: dict[str, set] = {}
     for r in rows:
         init.setdefault(r["model"], set()).add(str(r.get("pretrained_used", "unknown")))

@@ -137,6 +137,16 @@ def test_train_with_extra_data_records_it(tmp_path):
     np.testing.assert_allclose(cfg["normalization"]["mean"], reader.poses[:, :3, 3].mean(0), atol=1e-9)
     ck = load_checkpoint(out / "last.pt")
     assert ck["extra_data"] == cfg["extra_data"]
+    # the evaluation and the report say which extra data the checkpoint was trained with
+    assert main(["eval", "--data", str(real), "--checkpoint", str(out / "last.pt"), "--out", str(out / "ev"),
+                 "--workers", "0", "--no-progress"]) == 0
+    m = json.loads((out / "ev" / "metrics.json").read_text())
+    assert m["extra_data"] == cfg["extra_data"] and m["extra_ratio_used"] == 0.5
+    assert main(["report", str(out / "ev"), "--out", str(tmp_path / "rep")]) == 0
+    assert f"trained with extra data (`--extra-train`): {views.resolve()} (16 frames)" in \
+        (tmp_path / "rep" / "report.md").read_text()
+    row = json.loads((tmp_path / "rep" / "report.json").read_text())[0]
+    assert row["extra_train"] == f"{views.resolve()} (16 frames)" and row["extra_ratio_used"] == 0.5
     other = _with_manifest(write_box_dataset(tmp_path / "room", 1, 1, frames=4, width=40, height=30), "scene:room@1")
     assert main(["train", "--data", str(real), "--extra-train", str(other), "--out", str(tmp_path / "r2"),
                  *tiny]) == 2
