@@ -36,7 +36,7 @@ from fusionloc.evaluation.evaluate import EvalConfig, evaluate
 from fusionloc.evaluation.refine import IcpConfig, load_or_build_map
 from fusionloc.experiments.labels import LabelCondition, make_label_dataset, parse_labels
 from fusionloc.experiments.runs import check_models, train_and_evaluate
-from fusionloc.experiments.study_results import METRIC_KEYS, REFINED_KEYS, collect_rows, write_results
+from fusionloc.experiments.study_results import METRIC_KEYS, REFINED_KEYS, collect_rows, selection_of, write_results
 from fusionloc.training.train import TrainConfig
 from simloc.format import (
     atomic_write_json,
@@ -217,7 +217,8 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
         row = {"model": model, "depth": cond.label, "labels": lab.label, "seed": cfg.seed,
                **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
                "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
-               "frames_test": metrics.get("frames"), "run": str(run.relative_to(out))}
+               "frames_test": metrics.get("frames"), "run": str(run.relative_to(out)),
+               **selection_of(metrics)}
         if refine:
             ev = run / "eval_test_icp"
             if (ev / "metrics.json").is_file():

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from fusionloc.evaluation.report import TEST_MARK, table_notes
 from simloc.format import atomic_write_text
 
 METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
@@ -24,7 +25,7 @@ METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_
 REFINED_KEYS = ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
                 "refine_converged"]
 RESULT_COLUMNS = ["model", "depth", "labels", "seed", *METRIC_KEYS, *REFINED_KEYS, "valid_depth",
-                  "mean_position_baseline_m", "frames_test", "run"]
+                  "mean_position_baseline_m", "frames_test", "val_split", "model_selection_on_test", "run"]
 TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f}"),
                  ("median_rotation_deg", "median rotation error (deg)", "{:.2f}"),
                  ("refined_median_translation_m", "after ICP: median translation error (m)", "{:.4f}"),
@@ -80,6 +81,9 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
            "Each cell: mean ± half-width of the 95 % confidence interval (Student t) over training seeds. "
            "Difference tables: the metric minus the reference condition's, paired by seed; **bold** where "
            "the interval excludes 0.", ""]
+    chosen = sorted({str(r.get("validation") or r.get("val_split") or "unknown") for r in rows})
+    if chosen:
+        out += ["best.pt (the checkpoint evaluated) was selected on: " + "; ".join(chosen) + ".", ""]
     valid = {r["depth"]: _num(r.get("valid_depth")) for r in rows}
     have = {k for r in rows for k, v in r.items() if v not in (None, "") and np.isfinite(_num(v))}
     for key, title, f in TABLE_METRICS:
@@ -89,7 +93,8 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
             out += [f"## {title}, labels {lab}", "",
                     "| depth | valid depth | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
             for c in conditions:
-                cells = [_fmt(*mean_ci(cell_values(rows, m, c, lab, key).values()), f) for m in models]
+                cells = [_fmt(*mean_ci(cell_values(rows, m, c, lab, key).values()), f)
+                         + (f" {TEST_MARK}" if _on_test(rows, m, c, lab) else "") for m in models]
                 v = valid.get(c, float("nan"))
                 out.append(f"| {c} | {'-' if not np.isfinite(v) else f'{100 * v:.0f} %'} | " + " | ".join(cells) + " |")
             out.append("")
@@ -125,7 +130,15 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
     base = next((_num(r.get("mean_position_baseline_m")) for r in rows), float("nan"))
     if np.isfinite(base):
         out.append(f"Median test translation error of always predicting the mean training position: {base:.2f} m.")
+    notes = table_notes(rows)
+    if notes:
+        out += ["", notes.rstrip()]
     return "\n".join(out) + "\n"
+
+
+def _on_test(rows, model, depth, labels) -> bool:
+    return any(r.get("model_selection_on_test") for r in rows
+               if r["model"] == model and r["depth"] == depth and r.get("labels", "exact") == labels)
 
 
 def dose_of(condition: str) -> tuple[str, float] | None:
@@ -208,9 +221,29 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
     tmp.replace(path)
 
 
+SELECTION_KEYS = ("val_split", "model_selection_on_test", "pretrained_used", "validation")
+
+
+def selection_of(metrics: dict) -> dict:
+    """How a cell's best.pt was selected and initialised (from its metrics.json), for the notes."""
+    v = metrics.get("validation")
+    return {"val_split": metrics.get("val_split", "unknown"),
+            "model_selection_on_test": bool(metrics.get("model_selection_on_test", False)),
+            "pretrained_used": metrics.get("pretrained_used", "unknown"),
+            "validation": v.get("description") if isinstance(v, dict) else None}
+
+
 def collect_rows(out: Path) -> list[dict]:
-    """Every finished cell's row (runs/<depth>/<labels>/<model>/seed<N>/row.json)."""
-    return [json.loads(p.read_text()) for p in sorted(Path(out).glob("runs/**/row.json"))]
+    """Every finished cell's row (runs/<depth>/<labels>/<model>/seed<N>/row.json); rows written
+    before they carried the selection keys get them from the cell's eval_test/metrics.json."""
+    rows = []
+    for p in sorted(Path(out).glob("runs/**/row.json")):
+        row = json.loads(p.read_text())
+        ev = p.parent / "eval_test" / "metrics.json"
+        if any(k not in row for k in SELECTION_KEYS) and ev.is_file():
+            row.update({k: v for k, v in selection_of(json.loads(ev.read_text())).items() if k not in row})
+        rows.append(row)
+    return rows
 
 
 def write_results(out: Path, rows: list[dict], conditions: list[str], models: list[str], labels: list[str],

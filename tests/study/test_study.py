@@ -190,9 +190,16 @@ def test_collect_writes_tables_from_finished_cells_only(tmp_path, capsys):
                     run = out / "runs" / f"{d}_{lab}" / m / f"seed{seed}"
                     run.mkdir(parents=True)
                     t = 0.4 + 0.1 * seed + add + (0.02 if lab != "exact" else 0.0)
-                    (run / "row.json").write_text(json.dumps({
-                        "model": m, "depth": d, "labels": lab, "seed": seed, "median_translation_m": t,
-                        "median_rotation_deg": 8 + rng.normal(), "valid_depth": 0.9}))
+                    row = {"model": m, "depth": d, "labels": lab, "seed": seed, "median_translation_m": t,
+                           "median_rotation_deg": 8 + rng.normal(), "valid_depth": 0.9}
+                    if (m, d) == ("m2", "ideal"):  # an older row: the selection comes from its metrics.json
+                        (run / "eval_test").mkdir()
+                        (run / "eval_test" / "metrics.json").write_text(json.dumps(
+                            {"val_split": "test", "model_selection_on_test": True, "pretrained_used": "none"}))
+                    else:
+                        row.update(val_split="heldout", model_selection_on_test=False, pretrained_used="none",
+                                   validation="training sequence 3 held out whole")
+                    (run / "row.json").write_text(json.dumps(row))
                     n += 1
     assert main(["study", "--collect", str(out)]) == 0
     rows = list(csv.DictReader(open(out / "results.csv")))
@@ -202,6 +209,13 @@ def test_collect_writes_tables_from_finished_cells_only(tmp_path, capsys):
     assert "**+0.050 ± 0.000 (n=3)**" in md
     assert "+0.300 ± 0.000 (n=2)" in md  # stereo: only the seeds both cells have
     assert "label drift" in md and "+0.020 ± 0.000 (n=3)" in md
+    # where best.pt was selected is said, and cells selected on the test split are marked
+    assert "selected on: test; training sequence 3 held out whole." in md
+    assert "† best.pt selected on the test split" in md
+    ideal_rows = [line for line in md.splitlines() if line.startswith("| ideal | 90 % |")]
+    assert ideal_rows and all(c.strip().endswith("†") == (k == 3)
+                              for line in ideal_rows for k, c in enumerate(line.split("|")[1:-1]) if k >= 2)
+    assert {r["model_selection_on_test"] for r in rows if r["model"] == "m2" and r["depth"] == "ideal"} == {"True"}
     assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
     assert main(["study", "--collect", str(tmp_path / "nothing")]) == 2
     assert "no study.json" in capsys.readouterr().err
