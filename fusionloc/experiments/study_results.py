@@ -113,20 +113,7 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
                         cells.append(s)
                     out.append(f"| {c} | " + " | ".join(cells) + " |")
                 out.append("")
-    if len(labels) > 1 and "exact" in labels:
-        out += ["## label drift: median translation error minus the exact labels' (paired by seed)", "",
-                "| depth | labels | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
-        for c in conditions:
-            for lab in labels:
-                if lab == "exact":
-                    continue
-                cells = []
-                for m in models:
-                    a = cell_values(rows, m, c, lab, "median_translation_m")
-                    b = cell_values(rows, m, c, "exact", "median_translation_m")
-                    cells.append(_fmt(*mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))]), "{:+.3f}"))
-                out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
-        out.append("")
+    out += _drift_table(rows, conditions, models, labels)
     base = next((_num(r.get("mean_position_baseline_m")) for r in rows), float("nan"))
     if np.isfinite(base):
         out.append(f"Median test translation error of always predicting the mean training position: {base:.2f} m.")
@@ -134,6 +121,26 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
     if notes:
         out += ["", notes.rstrip()]
     return "\n".join(out) + "\n"
+
+
+def _drift_table(rows, conditions, models, labels) -> list[str]:
+    """The label-drift table: median translation error minus the exact labels', paired by seed."""
+    if len(labels) < 2 or "exact" not in labels:
+        return []
+    out = ["## label drift: median translation error minus the exact labels' (paired by seed)", "",
+           "| depth | labels | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+    for c in conditions:
+        for lab in labels:
+            if lab == "exact":
+                continue
+            cells = []
+            for m in models:
+                a = cell_values(rows, m, c, lab, "median_translation_m")
+                b = cell_values(rows, m, c, "exact", "median_translation_m")
+                cells.append(_fmt(*mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))]), "{:+.3f}"))
+            out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
+    out.append("")
+    return out
 
 
 def _on_test(rows, model, depth, labels) -> bool:
