@@ -30,6 +30,7 @@ TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f
                  ("median_rotation_deg", "median rotation error (deg)", "{:.2f}"),
                  ("refined_median_translation_m", "after ICP: median translation error (m)", "{:.4f}"),
                  ("refined_median_rotation_deg", "after ICP: median rotation error (deg)", "{:.3f}"),
+                 ("refined_within_5cm_5deg", "after ICP: share of frames within 5 cm and 5 deg", "{:.2f}"),
                  ("refine_converged", "after ICP: share of frames converged", "{:.2f}")]
 
 
@@ -155,9 +156,11 @@ def dose_of(condition: str) -> tuple[str, float] | None:
     return (m.group(1), float(m.group(2))) if m else None
 
 
-def plot_results(rows: list[dict], conditions: list[str], models: list[str], labels: list[str], path: Path) -> None:
+def plot_results(rows: list[dict], conditions: list[str], models: list[str], labels: list[str], path: Path,
+                 reference: str | None = None) -> None:
     """Rows: the median errors (and, with --refine, after ICP); left: the noise scale on a numeric
-    axis (one line per model); right: named conditions as points, not joined. Bars: 95 % CI."""
+    axis (one line per model, the named reference condition as a dashed level with its interval
+    shaded); right: named conditions as points, not joined. Bars: 95 % CI."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,7 +168,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
 
     have = {k for r in rows for k, v in r.items() if np.isfinite(_num(v))}
     keys = [k for k in ("median_translation_m", "median_rotation_deg", "refined_median_translation_m",
-                        "refined_median_rotation_deg") if k in have]
+                        "refined_median_rotation_deg", "refined_within_5cm_5deg") if k in have]
     dosed = [c for c in conditions if dose_of(c)]
     named = [c for c in conditions if not dose_of(c)]
     ncols = (1 if dosed else 0) + (1 if named else 0)
@@ -178,6 +181,9 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
         unit = "m" if key.endswith("_m") else "deg"
         what = ("after ICP: " if key.startswith("refined") else "") + \
             ("median translation" if unit == "m" else "median rotation")
+        ylabel = f"{what} error ({unit})"
+        if key == "refined_within_5cm_5deg":  # ICP either locks on or not: the share says how often
+            ylabel = "after ICP: share of frames\nwithin 5 cm and 5 deg"
         col = 0
         if dosed:
             ax = axes[i, col]
@@ -192,10 +198,19 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
                     ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="o", capsize=3, color=colours[models.index(m) % 10],
                                 ls=styles[labels.index(lab) % 4],
                                 label=m if len(labels) == 1 else f"{m}, labels {lab}")
+            if reference in named:
+                for m, lab in series:
+                    mu, h, _ = mean_ci(cell_values(rows, m, reference, lab, key).values())
+                    if np.isfinite(mu):
+                        c = colours[models.index(m) % 10]
+                        ax.axhline(mu, color=c, ls="--", lw=1, alpha=0.8,
+                                   label=f"{reference}" + ("" if len(series) == 1 else f" ({m}, {lab})"))
+                        if np.isfinite(h):
+                            ax.axhspan(mu - h, mu + h, color=c, alpha=0.08)
             top = max(max(dose_of(c)[1] for c in dosed), 1.0)
             ax.set_xlim(-0.05 * top - 0.1, 1.05 * top + 0.1)  # noise scale >= 0, from 0
             ax.set_xlabel(f"noise scale ({', '.join(sorted({dose_of(c)[0] for c in dosed}))}; 1 = Kinect v1)")
-            ax.set_ylabel(f"{what} error ({unit})")
+            ax.set_ylabel(ylabel)
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.legend(fontsize=8)
@@ -217,7 +232,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
             ax.set_xlim(-0.6, len(named) - 0.4)
             ax.grid(alpha=0.3, axis="y")
             if not dosed:
-                ax.set_ylabel(f"{what} error ({unit})")
+                ax.set_ylabel(ylabel)
                 if i == 0:
                     ax.legend(fontsize=8)
     fig.suptitle("localisation error against depth quality (bars: 95 % CI over seeds)")
@@ -266,4 +281,4 @@ def write_results(out: Path, rows: list[dict], conditions: list[str], models: li
     atomic_write_text(out / "results.csv", buf.getvalue())
     atomic_write_text(out / "results.md", results_table(rows, conditions, models, labels, reference))
     if rows:
-        plot_results(rows, conditions, models, labels, out / "results.png")
+        plot_results(rows, conditions, models, labels, out / "results.png", reference)
