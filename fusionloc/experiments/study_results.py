@@ -156,6 +156,17 @@ def dose_of(condition: str) -> tuple[str, float] | None:
     return (m.group(1), float(m.group(2))) if m else None
 
 
+def _reference_level(ax, rows, reference, series, key, colours) -> None:
+    """The reference condition's mean as a dashed level across the dose panel, its interval shaded."""
+    for (m, lab), c in zip(series, colours):
+        mu, h, _ = mean_ci(cell_values(rows, m, reference, lab, key).values())
+        if np.isfinite(mu):
+            ax.axhline(mu, color=c, ls="--", lw=1, alpha=0.8,
+                       label=f"{reference}" + ("" if len(series) == 1 else f" ({m}, {lab})"))
+            if np.isfinite(h):
+                ax.axhspan(mu - h, mu + h, color=c, alpha=0.08)
+
+
 def plot_results(rows: list[dict], conditions: list[str], models: list[str], labels: list[str], path: Path,
                  reference: str | None = None) -> None:
     """Rows: the median errors (and, with --refine, after ICP); left: the noise scale on a numeric
@@ -199,14 +210,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
                                 ls=styles[labels.index(lab) % 4],
                                 label=m if len(labels) == 1 else f"{m}, labels {lab}")
             if reference in named:
-                for m, lab in series:
-                    mu, h, _ = mean_ci(cell_values(rows, m, reference, lab, key).values())
-                    if np.isfinite(mu):
-                        c = colours[models.index(m) % 10]
-                        ax.axhline(mu, color=c, ls="--", lw=1, alpha=0.8,
-                                   label=f"{reference}" + ("" if len(series) == 1 else f" ({m}, {lab})"))
-                        if np.isfinite(h):
-                            ax.axhspan(mu - h, mu + h, color=c, alpha=0.08)
+                _reference_level(ax, rows, reference, series, key, [colours[models.index(m) % 10] for m, _ in series])
             top = max(max(dose_of(c)[1] for c in dosed), 1.0)
             ax.set_xlim(-0.05 * top - 0.1, 1.05 * top + 0.1)  # noise scale >= 0, from 0
             ax.set_xlabel(f"noise scale ({', '.join(sorted({dose_of(c)[0] for c in dosed}))}; 1 = Kinect v1)")
