@@ -308,8 +308,9 @@ def add_study_parser(sub, formatter_class) -> None:
     s.add_argument("--labels", default="exact",
                    help="training labels: exact and/or drift:<N>cm,<M>deg (smooth drift along each training "
                         "sequence; evaluated against exact poses), e.g. exact,drift:5cm,2deg")
-    s.add_argument("--reference", default="ideal",
-                   help="depth condition the others are compared with (paired by seed) in results.md")
+    s.add_argument("--reference", default=None,
+                   help="depth condition the others are compared with (paired by seed) in results.md "
+                        "(default: ideal; with --collect: the study's own, or another of its conditions)")
     s.add_argument("--refine", choices=["icp"], default=None,
                    help="also report the errors after point-to-plane ICP against a map of the training frames")
     s.add_argument("--seeds", type=numeric(int, 1), default=1,
@@ -327,7 +328,7 @@ def add_study_parser(sub, formatter_class) -> None:
 
 def cmd_study(a) -> int:
     if a.collect:
-        path = study_module.collect_study(a.collect)
+        path = study_module.collect_study(a.collect, a.reference)
         print((path.parent / "results.md").read_text(), end="")
         print(f"wrote {path}, {path.parent / 'results.md'}, {path.parent / 'results.png'}")
         return 0
@@ -340,7 +341,7 @@ def cmd_study(a) -> int:
     with acquire(a.out, "fusionloc study --out", shared=bool(a.shard)):
         path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
                                       workers_degrade=a.degrade_workers, labels=a.labels,
-                                      reference=a.reference, refine=a.refine, shard=a.shard)
+                                      reference=a.reference or "ideal", refine=a.refine, shard=a.shard)
     if a.shard and study_module.parse_shard(a.shard)[1] > 1:
         print(f"shard {a.shard} done; when every shard is, run: fusionloc study --collect {a.out}")
         return 0

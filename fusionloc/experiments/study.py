@@ -236,8 +236,9 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     return out / "results.csv"
 
 
-def collect_study(out: str | Path) -> Path:
-    """`fusionloc study --collect OUT`: the tables and plot from every finished cell of OUT."""
+def collect_study(out: str | Path, reference: str | None = None) -> Path:
+    """`fusionloc study --collect OUT`: the tables and plot from every finished cell of OUT, the
+    differences against `reference` (one of the study's conditions; default: the study's own)."""
     out = Path(out)
     spec = out / "study.json"
     if not spec.is_file():
@@ -250,7 +251,9 @@ def collect_study(out: str | Path) -> Path:
     expected = len(st["depth"]) * len(labels) * len(st["models"]) * int(st["seeds"])
     if len(rows) < expected:
         log.warning("%s: %d of %d cells finished; the tables show those", out, len(rows), expected)
-    write_results(out, rows, st["depth"], st["models"], labels, st.get("reference"))
+    if reference is not None and reference not in st["depth"]:
+        raise StudyError(f"--reference {reference!r} is not one of the study's depth conditions {st['depth']}")
+    write_results(out, rows, st["depth"], st["models"], labels, reference or st.get("reference"))
     return out / "results.csv"
 
 

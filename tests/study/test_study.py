@@ -217,5 +217,11 @@ def test_collect_writes_tables_from_finished_cells_only(tmp_path, capsys):
                               for line in ideal_rows for k, c in enumerate(line.split("|")[1:-1]) if k >= 2)
     assert {r["model_selection_on_test"] for r in rows if r["model"] == "m2" and r["depth"] == "ideal"} == {"True"}
     assert (out / "results.png").read_bytes()[:4] == b"\x89PNG"
+    # another reference, for the collected tables only
+    assert main(["study", "--collect", str(out), "--reference", "kinect_v1@1"]) == 0
+    md = (out / "results.md").read_text()
+    assert "Difference to `kinect_v1@1`" in md and "**-0.050 ± 0.000 (n=3)**" in md
+    assert main(["study", "--collect", str(out), "--reference", "blur11"]) == 2
+    assert "not one of the study's depth conditions" in capsys.readouterr().err
     assert main(["study", "--collect", str(tmp_path / "nothing")]) == 2
     assert "no study.json" in capsys.readouterr().err
