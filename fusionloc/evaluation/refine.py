@@ -241,6 +241,17 @@ def icp_config_dict(cfg: IcpConfig) -> dict:
     return asdict(cfg)
 
 
+def success_precision(t_err_m, r_err_deg, max_t_m: float = 0.05, max_r_deg: float = 5.0) -> dict:
+    """How precise ICP is where it succeeded: the median errors over the frames whose refined pose
+    is within 5 cm and 5 deg of the truth (None when there is none). ICP either locks on or not, so
+    the median over all frames jumps between millimetres and the regressor's own error with the
+    success share; this one follows the depth quality. Read it beside refined_within_5cm_5deg."""
+    t, r = np.asarray(t_err_m, float), np.asarray(r_err_deg, float)
+    ok = (t <= max_t_m) & (r <= max_r_deg)
+    return {"refined_success_median_translation_m": float(np.median(t[ok])) if ok.any() else None,
+            "refined_success_median_rotation_deg": float(np.median(r[ok])) if ok.any() else None}
+
+
 def refine_eval(method: str, map_path: str | None, root: str | Path, reader, res: dict, out_dir: Path,
                 init: str, progress: bool = False) -> tuple[list[str], list[list[str]], dict]:
     """`fusionloc eval --refine icp`: refine every predicted pose of `res` (predict_dataset's
@@ -265,6 +276,7 @@ def refine_eval(method: str, map_path: str | None, root: str | Path, reader, res
     summary = summarize_errors(t_err, r_err)
     metrics = {f"refined_{k}": v for k, v in summary.items() if k != "frames"}
     metrics["refine_converged"] = float(np.mean(r["converged"]))
+    metrics.update(success_precision(t_err, r_err))
     metrics["refine"] = {"method": method, "map": pmap.source, "map_points": len(pmap), "init": init,
                          "fitness_threshold": cfg.fitness_min, "config": icp_config_dict(cfg),
                          "not_converged": "refined pose = regressed pose"}

@@ -23,7 +23,7 @@ from simloc.format import atomic_write_text
 METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
                "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg"]
 REFINED_KEYS = ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
-                "refine_converged"]
+                "refined_success_median_translation_m", "refined_success_median_rotation_deg", "refine_converged"]
 RESULT_COLUMNS = ["model", "depth", "labels", "seed", *METRIC_KEYS, *REFINED_KEYS, "valid_depth",
                   "mean_position_baseline_m", "frames_test", "val_split", "model_selection_on_test", "run"]
 TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f}"),
@@ -31,6 +31,10 @@ TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f
                  ("refined_median_translation_m", "after ICP: median translation error (m)", "{:.4f}"),
                  ("refined_median_rotation_deg", "after ICP: median rotation error (deg)", "{:.3f}"),
                  ("refined_within_5cm_5deg", "after ICP: share of frames within 5 cm and 5 deg", "{:.2f}"),
+                 ("refined_success_median_translation_m",
+                  "after ICP, the frames within 5 cm and 5 deg: median translation error (m)", "{:.4f}"),
+                 ("refined_success_median_rotation_deg",
+                  "after ICP, the frames within 5 cm and 5 deg: median rotation error (deg)", "{:.3f}"),
                  ("refine_converged", "after ICP: share of frames converged", "{:.2f}")]
 
 
@@ -179,7 +183,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
 
     have = {k for r in rows for k, v in r.items() if np.isfinite(_num(v))}
     keys = [k for k in ("median_translation_m", "median_rotation_deg", "refined_median_translation_m",
-                        "refined_median_rotation_deg", "refined_within_5cm_5deg") if k in have]
+                        "refined_within_5cm_5deg", "refined_success_median_translation_m") if k in have]
     dosed = [c for c in conditions if dose_of(c)]
     named = [c for c in conditions if not dose_of(c)]
     ncols = (1 if dosed else 0) + (1 if named else 0)
@@ -195,6 +199,8 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
         ylabel = f"{what} error ({unit})"
         if key == "refined_within_5cm_5deg":  # ICP either locks on or not: the share says how often
             ylabel = "after ICP: share of frames\nwithin 5 cm and 5 deg"
+        elif key == "refined_success_median_translation_m":  # and how precisely where it did
+            ylabel = "after ICP, frames within 5 cm, 5 deg:\nmedian translation error (m)"
         col = 0
         if dosed:
             ax = axes[i, col]
@@ -259,6 +265,16 @@ def selection_of(metrics: dict) -> dict:
             "validation": v.get("description") if isinstance(v, dict) else None}
 
 
+def _success_from_predictions(path: Path) -> dict:
+    """The refined_success_* metrics of a cell evaluated before they existed, from its predictions.csv."""
+    from fusionloc.evaluation.refine import success_precision
+
+    with open(path, newline="") as f:
+        r = list(csv.DictReader(f))
+    return success_precision([float(x["translation_error_refined_m"]) for x in r],
+                             [float(x["rotation_error_refined_deg"]) for x in r])
+
+
 def collect_rows(out: Path) -> list[dict]:
     """Every finished cell's row (runs/<depth>/<labels>/<model>/seed<N>/row.json); rows written
     before they carried the selection keys get them from the cell's eval_test/metrics.json."""
@@ -268,6 +284,9 @@ def collect_rows(out: Path) -> list[dict]:
         ev = p.parent / "eval_test" / "metrics.json"
         if any(k not in row for k in SELECTION_KEYS) and ev.is_file():
             row.update({k: v for k, v in selection_of(json.loads(ev.read_text())).items() if k not in row})
+        icp = p.parent / "eval_test_icp" / "predictions.csv"
+        if "refined_success_median_translation_m" not in row and icp.is_file():
+            row.update(_success_from_predictions(icp))
         rows.append(row)
     return rows
 

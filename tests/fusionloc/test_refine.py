@@ -70,6 +70,16 @@ def test_icp_recovers_a_perturbed_pose_to_millimetres(small_dataset):
     assert not r.converged and np.array_equal(r.T_world_cam, T0)
 
 
+def test_success_precision_is_the_median_over_frames_within_5cm_5deg():
+    from fusionloc.evaluation.refine import success_precision
+
+    m = success_precision([0.001, 0.002, 0.3, 0.04, 0.05], [0.1, 0.2, 1.0, 6.0, 5.0])
+    assert m["refined_success_median_translation_m"] == pytest.approx(0.002)  # 0.001, 0.002, 0.05 (at the bound)
+    assert m["refined_success_median_rotation_deg"] == pytest.approx(0.2)
+    assert success_precision([0.3], [1.0]) == {"refined_success_median_translation_m": None,
+                                               "refined_success_median_rotation_deg": None}
+
+
 def test_map_from_mesh_and_point_cloud_files(tmp_path):
     import open3d as o3d
 
@@ -117,6 +127,12 @@ def test_eval_refine_icp_metrics_agree_with_predictions(small_dataset, tmp_path,
     assert m["refined_median_translation_m"] == pytest.approx(np.median(te), abs=2e-6)
     assert m["refined_median_rotation_deg"] == pytest.approx(np.median(re_), abs=1e-3)
     assert m["refined_within_5cm_5deg"] == pytest.approx(np.mean((te <= 0.05) & (re_ <= 5)), abs=1e-9)
+    ok = (te <= 0.05) & (re_ <= 5)  # the precision where ICP succeeded
+    if ok.any():
+        assert m["refined_success_median_translation_m"] == pytest.approx(np.median(te[ok]), abs=2e-6)
+        assert m["refined_success_median_rotation_deg"] == pytest.approx(np.median(re_[ok]), abs=1e-3)
+    else:
+        assert m["refined_success_median_translation_m"] is None
     conv = col("refine_converged")[:, 0].astype(bool)
     assert m["refine_converged"] == pytest.approx(conv.mean())
     # not converged: the regressed pose is kept

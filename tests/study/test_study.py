@@ -200,10 +200,18 @@ def test_collect_writes_tables_from_finished_cells_only(tmp_path, capsys):
                         row.update(val_split="heldout", model_selection_on_test=False, pretrained_used="none",
                                    validation="training sequence 3 held out whole")
                     (run / "row.json").write_text(json.dumps(row))
+                    if (m, d, lab, seed) == ("m1", "ideal", "exact", 0):  # evaluated with ICP before the
+                        (run / "eval_test_icp").mkdir()                      # success metrics existed
+                        (run / "eval_test_icp" / "predictions.csv").write_text(
+                            "translation_error_refined_m,rotation_error_refined_deg\n"
+                            "0.002,0.1\n0.004,0.3\n0.5,20\n")
                     n += 1
     assert main(["study", "--collect", str(out)]) == 0
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == n == 32
+    got = {(r["model"], r["depth"], r["labels"], r["seed"]): r["refined_success_median_translation_m"] for r in rows}
+    assert float(got[("m1", "ideal", "exact", "0")]) == pytest.approx(0.003)
+    assert got[("m1", "ideal", "exact", "1")] == ""
     md = (out / "results.md").read_text()
     # kinect_v1@1 adds exactly 0.05 m on every seed: paired, its difference is 0.05 +- 0, bold
     assert "**+0.050 ± 0.000 (n=3)**" in md
