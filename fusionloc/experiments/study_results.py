@@ -128,23 +128,35 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
     return "\n".join(out) + "\n"
 
 
+DRIFT_METRICS = [("median_translation_m", "median translation error (m)", "{:+.3f}"),
+                 ("refined_within_5cm_5deg", "after ICP: share of frames within 5 cm and 5 deg", "{:+.2f}"),
+                 ("refined_success_median_translation_m",
+                  "after ICP, the frames within 5 cm and 5 deg: median translation error (m)", "{:+.4f}")]
+
+
 def _drift_table(rows, conditions, models, labels) -> list[str]:
-    """The label-drift table: median translation error minus the exact labels', paired by seed."""
+    """What label drift costs: per metric, the drifted labels' value minus the exact labels',
+    paired by seed."""
     if len(labels) < 2 or "exact" not in labels:
         return []
-    out = ["## label drift: median translation error minus the exact labels' (paired by seed)", "",
-           "| depth | labels | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
-    for c in conditions:
-        for lab in labels:
-            if lab == "exact":
-                continue
-            cells = []
-            for m in models:
-                a = cell_values(rows, m, c, lab, "median_translation_m")
-                b = cell_values(rows, m, c, "exact", "median_translation_m")
-                cells.append(_fmt(*mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))]), "{:+.3f}"))
-            out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
-    out.append("")
+    have = {k for r in rows for k, v in r.items() if np.isfinite(_num(v))}
+    out = []
+    for key, title, f in DRIFT_METRICS:
+        if key not in have:
+            continue
+        out += [f"## label drift: {title}, minus the exact labels' (paired by seed)", "",
+                "| depth | labels | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+        for c in conditions:
+            for lab in (lab for lab in labels if lab != "exact"):
+                cells = []
+                for m in models:
+                    a = cell_values(rows, m, c, lab, key)
+                    b = cell_values(rows, m, c, "exact", key)
+                    d, h, n = mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))])
+                    cell = _fmt(d, h, n, f)
+                    cells.append(f"**{cell}**" if n > 1 and np.isfinite(h) and abs(d) > h else cell)
+                out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
+        out.append("")
     return out
 
 
