@@ -173,11 +173,13 @@ def dose_of(condition: str) -> tuple[str, float] | None:
 
 
 def _reference_level(ax, rows, reference, series, key, colours) -> None:
-    """The reference condition's mean as a dashed level across the dose panel, its interval shaded."""
+    """The reference condition's mean as a level across the dose panel (dashed, dotted, ... per
+    label condition), its interval shaded."""
+    labels = list(dict.fromkeys(lab for _, lab in series))
     for (m, lab), c in zip(series, colours):
         mu, h, _ = mean_ci(cell_values(rows, m, reference, lab, key).values())
         if np.isfinite(mu):
-            ax.axhline(mu, color=c, ls="--", lw=1, alpha=0.8,
+            ax.axhline(mu, color=c, ls=["--", ":", "-.", (0, (5, 1))][labels.index(lab) % 4], lw=1.2, alpha=0.8,
                        label=f"{reference}" + ("" if len(series) == 1 else f" ({m}, {lab})"))
             if np.isfinite(h):
                 ax.axhspan(mu - h, mu + h, color=c, alpha=0.08)
@@ -219,12 +221,14 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
             for m, lab in series:
                 pts = sorted((dose_of(c)[1], c) for c in dosed)
                 st = [mean_ci(cell_values(rows, m, c, lab, key).values()) for _, c in pts]
-                x = np.array([p[0] for p in pts])
+                shift = (labels.index(lab) - (len(labels) - 1) / 2) * 0.015 * max(dose_of(c)[1] for c in dosed)
+                x = np.array([p[0] for p in pts]) + shift  # label conditions side by side, not on top
                 y = np.array([s[0] for s in st])
                 e = np.nan_to_num(np.array([s[1] for s in st]))
                 ok = np.isfinite(y)
                 if ok.any():
-                    ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="o", capsize=3, color=colours[models.index(m) % 10],
+                    ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="os^D"[labels.index(lab) % 4], capsize=3,
+                                color=colours[models.index(m) % 10],
                                 ls=styles[labels.index(lab) % 4],
                                 label=m if len(labels) == 1 else f"{m}, labels {lab}")
             if reference in named:
