@@ -6,7 +6,9 @@ The experiment of the digital-twin docs page (docs/synthetic-then-real.md), end 
 
 1. A "real" dataset whose training frames are sparse in pose: `room` is planned as four walks of
    the room's tour (`--frames-per-sequence` each); the first three are training walks thinned to
-   every `--every`-th pose, the fourth is the test walk with all its poses. The thinned poses are
+   every `--every`-th pose, the fourth is the test walk with all its poses (with `--test-jitter`,
+   each of them moved by a random perturbation in free space, so that the test walk strays from
+   the tour further than the training walks do). The thinned poses are
    rendered with the Kinect v1 model (`simloc render --trajectory`). Under `--val-split heldout`
    the third training walk is the validation set, so the networks train on the first two.
 2. Its twin from the training split (`simloc reconstruct`), and the twin's fidelity at the
@@ -76,14 +78,15 @@ def complete(folder: Path) -> bool:
     return (folder / "manifest.json").is_file() and (folder / "TestSplit.txt").is_file()
 
 
-def make_sparse_poses(plan: Path, out: Path, every: int) -> dict:
+def make_sparse_poses(plan: Path, out: Path, every: int, test_walk: Path | None = None) -> dict:
     """Pose folders for the "real" dataset: training walks 1-3 thinned to every `every`-th pose,
-    walk 4 (the test walk) whole; returns the frame counts."""
+    walk 4 (the test walk, or the sequence folder `test_walk` instead) whole; returns the frame
+    counts."""
     tmp = out.with_name(out.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     counts = {}
     for seq in (1, 2, 3, 4):
-        src = plan / sequence_dir_name(seq)
+        src = test_walk if (seq == 4 and test_walk is not None) else plan / sequence_dir_name(seq)
         frames = pose_indices(src)
         keep = frames if seq == 4 else frames[::every]
         dst = tmp / sequence_dir_name(seq)
@@ -95,6 +98,26 @@ def make_sparse_poses(plan: Path, out: Path, every: int) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     tmp.rename(out)
     return counts
+
+
+def inner_loop_scene(src: Path, scale: float, out: Path) -> Path:
+    """A copy of the room's scene file whose camera tour is the original one scaled by `scale`
+    about its centroid (same geometry, so the same world coordinates): a test walk along it looks
+    at the same surfaces from positions the training walks do not pass."""
+    import re
+    import tomllib
+
+    text = src.read_text()
+    path = np.asarray(tomllib.loads(text)["camera"]["path"], float)
+    c = path.mean(0)
+    moved = c + scale * (path - c)
+    moved[:, 2] = path[:, 2]  # heights as they were
+    block = "path = [" + ", ".join("[" + ", ".join(f"{v:.3f}" for v in p) + "]" for p in moved) + "]\n"
+    new, n = re.subn(r"(?ms)^path = \[\[.*?\]\]\n", block, text, count=1)
+    if n != 1:
+        raise SystemExit(f"{src}: no [camera] path = [[...]] to move")
+    out.write_text(new)
+    return out
 
 
 def train_config(args, epochs: int, extra: list[str], seed: int) -> TrainConfig:
@@ -120,7 +143,24 @@ def build_data(args, out: Path) -> tuple[Path, Path]:
             sh("-m", "simloc", "render", "--scene", "room", "--sensor", "ideal", "--sequences", "4",
                "--test-sequences", "1", "--frames", str(4 * args.frames_per_sequence), *size,
                "--seed", str(args.data_seed), "--out", str(plan), "--force", "--no-progress")
-        counts = make_sparse_poses(plan, poses, args.every)
+        walk = None
+        if args.test_path_scale is not None:  # the test walk follows another loop through the room
+            walk = out / "test-walk"
+            if not complete(walk):
+                scene = inner_loop_scene(ROOT / "scenes" / "room.toml", args.test_path_scale,
+                                         out / "room-test-path.toml")
+                sh("-m", "simloc", "render", "--scene", str(scene), "--sensor", "ideal", "--sequences", "2",
+                   "--test-sequences", "1", "--frames", str(2 * args.frames_per_sequence), *size,
+                   "--seed", str(args.data_seed + 3), "--out", str(walk), "--force", "--no-progress")
+            walk = walk / "seq-02"
+        elif args.test_jitter:  # the test walk strays further from the tour than the training walks
+            walk = out / "test-walk"
+            if not complete(walk):
+                sh("-m", "simloc", "render", "--scene", "room", "--trajectory", str(plan / "seq-04"),
+                   "--jitter", args.test_jitter, "--sensor", "ideal", *size, "--seed", str(args.data_seed + 3),
+                   "--out", str(walk), "--force", "--no-progress")
+            walk = next(walk.glob("seq-*"))
+        counts = make_sparse_poses(plan, poses, args.every, walk)
         log.info("sparse poses: %s", counts)
         sh("-m", "simloc", "render", "--scene", "room", "--trajectory", str(poses), "--sensor", "kinect_v1",
            *size, "--seed", str(args.data_seed + 1), "--out", str(real), "--force", "--no-progress")
@@ -266,7 +306,13 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--frames-per-sequence", type=int, default=750, help="planned frames per walk (one tour)")
     p.add_argument("--every", type=int, default=10, help="keep every N-th pose of the training walks")
-    p.add_argument("--jitter", default="0.2m,15deg")
+    p.add_argument("--jitter", default="0.2m,15deg", help="twin views: the perturbation of the training poses")
+    p.add_argument("--test-path-scale", type=float, default=None,
+                   help="the test walk follows the room's tour scaled by this about its centre (e.g. 0.5: an "
+                        "inner loop), a path the training walks do not take; default: the tour itself")
+    p.add_argument("--test-jitter", default=None,
+                   help="move every pose of the test walk by such a perturbation (e.g. 0.4m,25deg), so that "
+                        "it strays further from the tour than the training walks; default: the plain walk")
     p.add_argument("--copies", type=int, default=4)
     p.add_argument("--extra-ratio", type=float, default=0.5)
     p.add_argument("--epochs", type=int, default=40, help="real + twin epochs; real only gets the same steps")
