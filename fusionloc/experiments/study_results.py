@@ -79,6 +79,12 @@ def _fmt(mean, half, n, f):
     return f"{f.format(mean)} ± {f.replace('+', '').format(half)} (n={n})"
 
 
+def _difference_cell(d, h, n, f) -> str:
+    """A paired difference as 'd ± h (n=N)', bold where its interval excludes 0."""
+    text = _fmt(d, h, n, f)
+    return f"**{text}**" if n > 1 and np.isfinite(h) and abs(d) > h else text
+
+
 def results_table(rows: list[dict], conditions: list[str], models: list[str], labels: list[str],
                   reference: str | None) -> str:
     """results.md: per metric a table of mean ± 95 % CI, then the paired difference to the reference."""
@@ -109,13 +115,8 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
                 for c in conditions:
                     if c == reference:
                         continue
-                    cells = []
-                    for m in models:
-                        d, h, n = paired_difference(rows, m, c, reference, lab, key)
-                        s = _fmt(d, h, n, "{:+" + f[2:])
-                        if n > 1 and np.isfinite(h) and abs(d) > h:
-                            s = f"**{s}**"
-                        cells.append(s)
+                    cells = [_difference_cell(*paired_difference(rows, m, c, reference, lab, key), "{:+" + f[2:])
+                             for m in models]
                     out.append(f"| {c} | " + " | ".join(cells) + " |")
                 out.append("")
     out += _drift_table(rows, conditions, models, labels)
@@ -152,9 +153,7 @@ def _drift_table(rows, conditions, models, labels) -> list[str]:
                 for m in models:
                     a = cell_values(rows, m, c, lab, key)
                     b = cell_values(rows, m, c, "exact", key)
-                    d, h, n = mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))])
-                    cell = _fmt(d, h, n, f)
-                    cells.append(f"**{cell}**" if n > 1 and np.isfinite(h) and abs(d) > h else cell)
+                    cells.append(_difference_cell(*mean_ci([a[s] - b[s] for s in sorted(set(a) & set(b))]), f))
                 out.append(f"| {c} | {lab} | " + " | ".join(cells) + " |")
         out.append("")
     return out
