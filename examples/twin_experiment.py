@@ -261,6 +261,7 @@ def plot(rows: list[dict], models: list[str], path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     colours = {"real": "tab:blue", "real+twin": "tab:orange"}
+    top = 0.0
     for ax, ckpt in zip(axes, ("best", "last")):
         for i, model in enumerate(models):
             for j, arm in enumerate(ARMS):
@@ -274,11 +275,13 @@ def plot(rows: list[dict], models: list[str], path: Path) -> None:
                 if np.isfinite(h):
                     ax.errorbar(x, m, yerr=h, color="k", capsize=4, ls="none")
                 ax.plot(np.full(len(v), x), list(v.values()), "o", color=colours[arm], ms=4)
+                top = max(top, m + (h if np.isfinite(h) else 0.0), *v.values())
         ax.set_xticks(range(len(models)), models)
         ax.set_title(f"{ckpt}.pt on the test walk")
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("median translation error (m)")
-    axes[0].legend(loc="upper left")
+    axes[0].set_ylim(0, 1.3 * top)  # headroom: the legend sits above the whiskers
+    axes[0].legend(loc="upper left", ncol=2)
     fig.tight_layout()
     tmp = path.with_name(path.stem + ".tmp.png")
     fig.savefig(tmp, dpi=120)
