@@ -33,6 +33,7 @@ nav:
 not_in_nav: |
   fusionloc/demo_report.md
   study/*.md
+  twins/*.md
 
 validation:
   omitted_files: warn
