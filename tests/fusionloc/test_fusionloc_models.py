@@ -34,11 +34,7 @@ def batch(B, S, N=128, seed=0):
             "points": torch.rand(B, N, 3, generator=g) * torch.tensor([3.0, 2.0, 4.0])}
 
 
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+pytestmark = pytest.mark.usefixtures("quiet")  # tests/fusionloc/conftest.py
 
 
 def test_registry_names_and_unknown():

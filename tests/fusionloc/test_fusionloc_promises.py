@@ -27,11 +27,7 @@ from tests.fusionloc.conftest import TINY
 EPOCHS = 4
 
 
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+pytestmark = pytest.mark.usefixtures("quiet")  # tests/fusionloc/conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -20,12 +20,7 @@ from fusionloc.models.checkpoint import load_checkpoint
 from fusionloc.training.splits import validation_split
 from tests.fusionloc.conftest import TINY
 
-
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+pytestmark = pytest.mark.usefixtures("quiet")  # tests/fusionloc/conftest.py
 
 
 @pytest.fixture(scope="module")

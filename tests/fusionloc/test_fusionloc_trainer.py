@@ -29,17 +29,12 @@ from fusionloc.models.pointnet2 import PointNetConfig
 from fusionloc.training.runlog import COLUMNS, MetricsLog
 from fusionloc.training.splits import split_heldout
 from fusionloc.training.train import TrainConfig, Trainer
+from tests.fusionloc import conftest
 
-TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim",
-        "32", "--theta-dim", "32", "--point-net", "small", "--points", "128", "--image-size",
-        "32", "--batch-size", "8", "--workers", "0", "--lr", "1e-3", "--no-progress"]
+TINY = [*conftest.TINY, "--theta-dim", "32"]  # the shared tiny model with a 32-wide theta
 
 
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+pytestmark = pytest.mark.usefixtures("quiet")  # tests/fusionloc/conftest.py
 
 
 @pytest.fixture(scope="module")
