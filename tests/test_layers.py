@@ -42,9 +42,6 @@ LAYERS = {
 }
 # The simloc that fusionloc's library may use: the dataset format and what it stands on.
 SHARED = ("simloc.errors", "simloc.geometry", "simloc.format")
-# Modules kept at their 0.1 names as aliases of the new ones (see their docstrings).
-ALIASES = {"fusionloc.transforms", "fusionloc.poses", "fusionloc.pointcloud", "fusionloc.pointnet2",
-           "fusionloc.losses", "fusionloc.metrics", "fusionloc.predict", "fusionloc.testing"}
 # Within a package the sensors and the scene builder share a layer; these are the only
 # sanctioned imports between them (material flags live with the sensors that read them).
 SAME_LAYER_OK = {("simloc.scene", "simloc.sensors")}
@@ -88,7 +85,7 @@ def _imports(name: str, path: Path, known: set[str]) -> set[str]:
 def _graph() -> dict[str, set[str]]:
     mods = _modules()
     known = set(mods)
-    return {n: _imports(n, p, known) for n, p in mods.items() if n not in ALIASES}
+    return {n: _imports(n, p, known) for n, p in mods.items()}
 
 
 def _layer(mod: str) -> tuple[str, int, str] | None:
@@ -105,6 +102,13 @@ def test_every_module_has_a_layer():
     assert not missing, f"modules outside every layer of tests/test_layers.py: {missing}"
 
 
+def test_one_name_for_each_module():
+    """No module stands in for another (the 0.1 names were such aliases: a module that replaced
+    itself in sys.modules by the real one), so each thing is imported by one name only."""
+    aliases = [n for n, p in _modules().items() if "sys.modules[__name__]" in p.read_text()]
+    assert not aliases, f"modules that alias another module: {aliases}"
+
+
 def test_no_import_cycle():
     graph = _graph()
     state: dict[str, int] = {}
@@ -114,7 +118,7 @@ def test_no_import_cycle():
         state[n] = 1
         stack.append(n)
         for m in sorted(graph.get(n, ())):
-            if m in ALIASES or m not in graph:
+            if m not in graph:
                 continue
             # a package __init__ re-exporting its own modules is not a cycle with them
             if m.startswith(n + ".") and (ROOT / n.replace(".", "/") / "__init__.py").is_file():
