@@ -21,6 +21,7 @@ from fusionloc.errors import FusionlocError
 from fusionloc.experiments import study as study_module
 from simloc.errors import SimlocError
 from simloc.format.lock import acquire
+from simloc.format.progress import progress_mode
 
 DEFAULTS_NOTE = "defaults are the paper's recipe"
 
@@ -455,6 +456,7 @@ def main(argv: list[str] | None = None) -> int:
 
         torch.set_num_threads(args.threads)
     try:
+        progress_mode()  # a bad SIMLOC_PROGRESS is refused before any work
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print("fusionloc: interrupted", file=sys.stderr)

@@ -7,12 +7,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 from torch.utils.data import DataLoader
-from tqdm import tqdm
 
 from fusionloc.data.dataset import PoseDataset, worker_init
 from fusionloc.data.poses import qexp
 from fusionloc.errors import ConfigError
 from fusionloc.evaluation.metrics import rotation_error_deg, translation_error
+from simloc.format.progress import progress as show_progress
 
 
 def resolve_device(name: str) -> torch.device:
@@ -39,7 +39,7 @@ def predict_dataset(model, ds: PoseDataset, device, batch_size: int, workers: in
     loader = DataLoader(ds, batch_size=batch_size, shuffle=False, num_workers=workers,
                         worker_init_fn=worker_init, persistent_workers=False)
     out: dict[str, list] = {k: [] for k in ("index", "t_pred", "q_pred", "t_true", "q_true")}
-    for batch in tqdm(loader, desc=desc, leave=False, disable=not progress):
+    for batch in show_progress(loader, desc=desc, unit="batch", leave=False, disable=not progress):
         x = {k: batch[k].to(device) for k in model_inputs(model)}
         y = model(x).float().cpu().double()
         out["t_pred"].append(ds.norm.denormalize(y[:, :3].numpy()))

@@ -21,6 +21,7 @@ import numpy as np
 from fusionloc.data.poses import pose_to_tq
 from fusionloc.errors import ConfigError
 from simloc.format import PinholeIntrinsics
+from simloc.format.progress import progress as show_progress
 
 REFINE_METHODS = ("icp",)
 
@@ -139,9 +140,7 @@ class PointMap:
         chunk = []
         it = idx
         if progress:
-            from tqdm import tqdm
-
-            it = tqdm(idx, desc="icp map", unit="frame")
+            it = show_progress(idx, desc="icp map", unit="frame")
         for k, i in enumerate(it):
             fr = reader.read(int(i))
             P = frame_points(fr.depth, intr, cfg.pixel_stride, cfg.max_depth_m)
@@ -208,9 +207,7 @@ def refine_predictions(pmap: PointMap, reader, indices, T_pred: np.ndarray, prog
     out = {"t_ref": [], "q_ref": [], "fitness": [], "rmse": [], "converged": []}
     it = range(len(indices))
     if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="icp", unit="frame")
+        it = show_progress(it, desc="icp", unit="frame")
     for k in it:
         fr = reader.read(int(indices[k]))
         r = refine_pose(pmap, fr.depth, reader.rig.depth, T_pred[k])

@@ -26,7 +26,6 @@ import torch
 import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
-from tqdm import tqdm
 
 from fusionloc.data import extra
 from fusionloc.data.dataset import DataConfig, EpochSampler, PoseDataset, worker_init
@@ -44,6 +43,8 @@ from fusionloc.training.runlog import MetricsLog, remove_run_files, run_folder_p
 from fusionloc.training.splits import validation_split
 from simloc.errors import SimlocError
 from simloc.format import atomic_write_json
+from simloc.format.progress import progress as show_progress
+from simloc.format.progress import write as progress_write
 
 log = logging.getLogger("fusionloc.training.train")
 
@@ -300,8 +301,8 @@ class Trainer:
         self.sampler.set_epoch(epoch)
         self.train_ds.set_epoch(epoch)
         t0, seen, steps, loss_sum = time.time(), 0, 0, 0.0
-        bar = tqdm(self.loader, desc=f"{cfg.model} epoch {epoch + 1}/{cfg.epochs}", leave=False,
-                   disable=not (self.main and cfg.progress))
+        bar = show_progress(self.loader, desc=f"{cfg.model} epoch {epoch + 1}/{cfg.epochs}", unit="batch", leave=False,
+                       disable=not (self.main and cfg.progress))
         for batch in bar:
             x = to_device(batch, self.device, self.model.inputs)
             self.opt.zero_grad(set_to_none=True)
@@ -383,7 +384,7 @@ class Trainer:
         if metrics:
             msg += (f", val median {metrics['median_translation_m']:.3f} m "
                     f"{metrics['median_rotation_deg']:.2f} deg")
-        tqdm.write(msg) if self.cfg.progress else log.info(msg)
+        progress_write(msg) if self.cfg.progress else log.info(msg)
 
     # ---- run ---------------------------------------------------------------------------
     def run(self) -> dict:

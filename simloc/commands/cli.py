@@ -17,6 +17,7 @@ import sys
 import simloc
 import simloc.commands
 from simloc.errors import SimlocError
+from simloc.format.progress import progress_mode
 
 
 def _command_modules():
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        progress_mode()  # a bad SIMLOC_PROGRESS is refused before any work
         return int(args._run(args) or 0)
     except KeyboardInterrupt:
         print("simloc: interrupted", file=sys.stderr)

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 import simloc
 from simloc.dataset.runner import open_output, plan_chunks, run_chunks
@@ -34,6 +33,7 @@ from simloc.format import (
 )
 from simloc.format.atomic import temporary_path
 from simloc.format.manifest import read_manifest
+from simloc.format.progress import progress as show_progress
 from simloc.sensors.base import FrameContext, frame_rng, get_sensor
 from simloc.sensors.kinect_v1 import DEGRADE_STREAM
 from simloc.sensors.scale import sensor_record, sensor_scale
@@ -205,7 +205,7 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         job = DegradeJob(src, dst, sensor_name, {**sensor.params(), "resample": sensor.resample},
                          int(manifest["seed"]), rig.depth.matrix(), float(manifest.get("fps", 30.0)))
         todo = sum(b - a for _, a, b in tasks)
-        bar = tqdm(total=total, initial=total - todo, unit="frame", desc="degrade", disable=not progress)
+        bar = show_progress(total=total, initial=total - todo, unit="frame", desc="degrade", disable=not progress)
         try:
             run_chunks(degrade_frames, tasks, lambda t: t[2] - t[1], workers, _init_worker, (job,), bar=bar)
         finally:

@@ -24,7 +24,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import trimesh
-from tqdm import tqdm
 
 import simloc
 from simloc.errors import ParameterError, SimlocError
@@ -44,6 +43,7 @@ from simloc.format import (
     split_sequences,
 )
 from simloc.format.manifest import world_frame_from_manifest
+from simloc.format.progress import progress as show_progress
 from simloc.geometry import invert_rigid
 from simloc.scene.meshes import TWIN_FORMAT, twin_json_path
 
@@ -231,8 +231,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     refs = list_frames(root, cfg.split, cfg.every)
     poses = [read_pose(r.pose_path) for r in refs]  # every pose checked (rigid) before any fusion
 
-    bar = tqdm(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress,
-               dynamic_ncols=True)
+    bar = show_progress(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress)
     t0 = time.perf_counter()
     try:
         with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 import simloc
 from simloc.dataset.runner import clear_listed, folder_entries, open_output, plan_chunks, run_chunks
@@ -34,6 +33,7 @@ from simloc.format import (
 )
 from simloc.format.lock import acquire
 from simloc.format.manifest import read_manifest
+from simloc.format.progress import progress as show_progress
 from simloc.geometry import invert_rigid
 from simloc.render import twin
 from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
@@ -411,8 +411,7 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
     initargs = (built.geometry, cfg.width, cfg.height, cfg.gl, cfg.sensor, cfg.sensor_params, cfg.seed,
                 rig.to_json(), str(out), cfg.fps, _view_options(cfg, spec, built))
     t0 = time.perf_counter()
-    bar = tqdm(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0,
-               dynamic_ncols=True)
+    bar = show_progress(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0)
     try:
         workers = run_chunks(_render_chunk, tasks, lambda t: len(t[2]), cfg.workers or os.cpu_count() or 1,
                              _worker_init, initargs, bar=bar, close=_close_worker,
