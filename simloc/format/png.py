@@ -6,6 +6,10 @@ cost of `simloc degrade`. ISA-L (the `isal` package) produces the same zlib stre
 3.5x faster and a little smaller, but libpng cannot be told to use it, so this module writes the
 four chunks a PNG needs (signature, IHDR, one IDAT, IEND) itself. Rows use the SUB filter, as
 the OpenCV writer did before. Reading stays with OpenCV (any PNG a user brings must decode).
+
+The bytes are a function of the pixels (and of DEFLATE_LEVEL): tests/simloc/test_reproducible_bytes.py
+encodes the same frames in processes with garbage-filled, debug and multi-threaded allocators and, when
+qemu-user is there, on emulated CPUs without AVX-512/AVX2/AVX, and compares every hash.
 """
 
 from __future__ import annotations
