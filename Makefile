@@ -30,8 +30,12 @@ demo: $(STAMP)
 render: $(STAMP)
 	$(BIN)/simloc render --scene room --frames 2000 --resume
 
+# The default suite, in TEST_JOBS parallel pytest-xdist processes (auto: one per core; TEST_JOBS=0
+# runs it in this process). pytest's own exit status passes through: failures, and a run that
+# collected no test (exit 5), fail the target.
+TEST_JOBS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

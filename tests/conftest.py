@@ -6,6 +6,7 @@ after triton's LLVM (the two LLVMs crashed when OpenGL came first). Tests that r
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,11 @@ import pytest
 # Idle OpenMP threads sleep instead of spinning: on a loaded 2-core machine spinning made
 # torch 5-6x slower (fusionloc sets the same when it is imported before torch).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# Under pytest-xdist (`make test`) the worker processes share the cores: each gets its share of
+# OpenMP threads (torch, Open3D, and the commands the tests start inherit it) instead of all of them.
+_XDIST_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT") or 1)
+if _XDIST_WORKERS > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _XDIST_WORKERS)))
 
 import torch  # noqa: E402, F401  (import order matters, see above; pytest imports no OpenGL)
 
@@ -139,10 +145,33 @@ def room_built():
     return build_scene(resolve_scene("room"))
 
 
+def shared_folder(tmp_path_factory, name: str, make) -> Path:
+    """A folder made once per test run by `make(path)`, read-only for the tests that use it.
+
+    In one process this is a session fixture's own temporary folder. Under pytest-xdist (`make
+    test` runs the suite in parallel), every worker process would otherwise make its own copy: here
+    the first worker to ask makes it in the run's shared temporary folder while the others wait on a
+    file lock, and they all use that one."""
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        path = tmp_path_factory.mktemp(name) / name
+        make(path)
+        return path
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp().parent  # shared by the workers of this run
+    path, done = root / name / name, root / name / ".done"
+    with FileLock(str(root / f"{name}.lock")):
+        if not done.is_file():
+            if path.exists():
+                shutil.rmtree(path)  # left half-made by a worker that failed
+            make(path)
+            done.touch()
+    return path
+
+
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory):
     """A small rendered room dataset: 3 sequences x 40 frames at 160x120, ideal sensor."""
-    out = tmp_path_factory.mktemp("ds") / "room"
-    run_cli("render", "--scene", "room", "--frames", 120, "--sequences", 3, "--test-sequences", 1,
-            "--width", 160, "--height", 120, "--sensor", "ideal", "--out", out, "--workers", 1, "--no-progress")
-    return out
+    return shared_folder(tmp_path_factory, "room", lambda out: run_cli(
+        "render", "--scene", "room", "--frames", 120, "--sequences", 3, "--test-sequences", 1, "--width", 160,
+        "--height", 120, "--sensor", "ideal", "--out", out, "--workers", 1, "--no-progress"))
