@@ -28,6 +28,19 @@ def _shard(text: str):
     return i, n
 
 
+def _check_has_effects(sensor: str, off: list) -> None:
+    """--off needs a sensor model with switchable effects (kinect_v1); others are refused by name."""
+    from simloc.sensors import get_sensor
+
+    try:
+        switchable = "off" in get_sensor(sensor).params()
+    except SimlocError:  # an unknown name, or a model that needs parameters: reported later
+        return
+    if not switchable:
+        raise SimlocError(f"--off {' '.join(off)}: the {sensor} sensor model has no effects to switch off "
+                          f"(kinect_v1 has)")
+
+
 def add_arguments(p):
     p.add_argument("--scene", default="room",
                    help="shipped scene name (see `simloc scenes`), sim7 (all seven sim-* scenes into --out/<scene>), "
@@ -38,6 +51,10 @@ def add_arguments(p):
     p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
                    help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
+    p.add_argument("--off", nargs="+", action="extend", default=[], metavar="EFFECT",
+                   help="switch sensor effects off by name, depth or colour, e.g. --off motion_blur shadows "
+                        "(kinect_v1's colour effects: motion_blur, exposure, white_balance, vignetting, "
+                        "color_noise, jpeg)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of trajectories and sensor noise")
     p.add_argument("--sequences", type=integer(2, 1000), default=None,
                    help="number of sequences in all (default: the scene's)")
@@ -67,12 +84,15 @@ def add_arguments(p):
                    help="with --trajectory: move every given pose by a seeded random rigid perturbation within these "
                         "bounds (camera centre within METRES, view direction turned by at most DEGREES), on a path "
                         "through free space, e.g. 0.2m,15deg; default: replay the poses exactly")
-    p.add_argument("--copies", type=int, default=1,
+    p.add_argument("--copies", type=integer(1, 1000), default=1,
                    help="with --trajectory: replay every given sequence K times (copy c of sequence s is written as "
                         "sequence c*N+s, N the largest given sequence number)")
-    p.add_argument("--max-unobserved", type=float, default=0.2,
+    p.add_argument("--max-unobserved", type=number(0, 1), default=None,
                    help="with --jitter and a digital twin (--scene TWIN.ply): re-draw a pose whose share of pixels "
-                        "where the twin has no surface exceeds this")
+                        "where the twin has no surface exceeds this (default 0.2; refused for other scenes)")
+    p.add_argument("--foreign-trajectory", action="store_true",
+                   help="let a digital twin replay --trajectory poses of a dataset that names another world frame "
+                        "(they are taken as poses in the twin's frame; a warning and the manifest say so)")
     add_mesh_arguments(p)
 
 
@@ -82,7 +102,11 @@ def run(args) -> int:
     if args.trajectory_align and not args.trajectory:
         raise SimlocError("--trajectory-align needs --trajectory")
     params = parse_sensor_params(args.sensor_param)
-    check_sensor_params(args.sensor, params)
+    if args.off:  # added to any off=[...] given with --sensor-param
+        _check_has_effects(args.sensor, args.off)
+        given = params.get("off") or []
+        params["off"] = list(dict.fromkeys([*(given.split(",") if isinstance(given, str) else given), *args.off]))
+    check_sensor_params(args.sensor, params, flag="--off" if args.off and len(params) == 1 else "--sensor-param")
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
         sensor_params=params, seed=args.seed, sequences=args.sequences,
@@ -90,7 +114,7 @@ def run(args) -> int:
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
         trajectory_align=args.trajectory_align, jitter=args.jitter, copies=args.copies,
-        max_unobserved=args.max_unobserved,
+        max_unobserved=args.max_unobserved, foreign_trajectory=args.foreign_trajectory,
     )
     if args.scene == SIM7_NAME:
         for s in render_sim7(cfg):

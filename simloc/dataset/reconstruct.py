@@ -16,6 +16,7 @@ pyrender/OSMesa in one process in either import order (tests/simloc/test_reconst
 from __future__ import annotations
 
 import datetime
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -45,10 +46,13 @@ from simloc.format import (
 )
 from simloc.format.manifest import world_frame_from_manifest
 from simloc.geometry import invert_rigid
-from simloc.scene.meshes import TWIN_FORMAT, twin_json_path
+from simloc.scene.meshes import TWIN_FORMAT, TWIN_PLY_COMMENT, twin_json_path
 
 DEFAULT_MAX_TRIANGLES = 400_000  # a room-sized twin then renders at 25 frames/s at 640x480 (BENCHMARKS.md)
 SPLITS = ("train", "test", "all")
+MAX_VOXEL_M = 0.5  # a coarser TSDF resolves no room-scale surface
+BYTES_PER_VOXEL = 20  # Open3D's coloured TSDF voxel: tsdf, weight and RGB as floats
+TSDF_BLOCK = 16  # voxels along a side of one of ScalableTSDFVolume's blocks (its volume_unit_resolution)
 
 
 @dataclass
@@ -71,6 +75,9 @@ def check_config(cfg: ReconstructConfig) -> None:
     for flag, v in (("--voxel-size", cfg.voxel_size), ("--trunc", cfg.trunc), ("--max-depth", cfg.max_depth)):
         if not (np.isfinite(v) and v > 0):
             raise ParameterError(f"{flag} {v}: expected a positive number of metres")
+    if cfg.voxel_size > MAX_VOXEL_M:
+        raise ParameterError(f"--voxel-size {cfg.voxel_size}: expected at most {MAX_VOXEL_M} m (a coarser grid "
+                             f"resolves no surface of a room; 0.01 is the default)")
     if cfg.trunc < 2 * cfg.voxel_size:
         raise ParameterError(f"--trunc {cfg.trunc}: expected at least twice --voxel-size ({cfg.voxel_size}) "
                              f"so that a surface falls between voxels of opposite sign")
@@ -96,6 +103,65 @@ def check_output(out: Path, force: bool) -> None:
         probe.unlink()
     except OSError as e:
         raise SimlocError(f"--out {out}: folder {out.parent} is not writable ({e.strerror or e})") from None
+
+
+def available_memory() -> int:
+    """Bytes of memory available to a new allocation (MemAvailable on Linux, else physical memory)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (OSError, ValueError, AttributeError):
+        return 1 << 62
+
+
+def observed_box(refs: list[FrameRef], poses: list[np.ndarray], rig: CameraRig, max_depth: float,
+                 samples: int = 20, stride: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) world box of the depth seen by up to `samples` evenly spaced frames (every
+    `stride`-th pixel, depth within max_depth); the camera centres' box when none is valid."""
+    pick = np.unique(np.linspace(0, len(refs) - 1, min(samples, len(refs))).round().astype(int))
+    d = rig.depth
+    pts = [np.array([T[:3, 3] for T in poses])]
+    for k in pick:
+        try:
+            z = read_depth_png(refs[k].depth_path, rig.depth_scale)[::stride, ::stride]
+        except (OSError, DatasetFormatError):
+            continue  # reported by the fusion itself
+        v, u = np.nonzero((z > 0) & (z <= max_depth))
+        if not len(u):
+            continue
+        zz = z[v, u].astype(np.float64)
+        X = np.stack([(u * stride + 0.5 - d.cx) / d.fx * zz, (v * stride + 0.5 - d.cy) / d.fy * zz, zz], 1)
+        pts.append(X @ poses[k][:3, :3].T + poses[k][:3, 3])
+    P = np.concatenate(pts)
+    return P.min(0), P.max(0)
+
+
+def estimate_voxels(cfg: ReconstructConfig, box: tuple[np.ndarray, np.ndarray]) -> float:
+    """An estimate of the TSDF voxels fusion allocates. Open3D's ScalableTSDFVolume stores whole
+    blocks of TSDF_BLOCK^3 voxels wherever a truncation band passes; the surface is taken as large
+    as the faces of the box the frames see, the band as 1 + 2 trunc / block side blocks thick, and
+    every block counted twice (on an 80x60 render of room, 20 frames, at 10, 4 and 1 mm voxels the
+    estimate was 0.8x, 1.7x and 3.1x the memory fusion took); never more than fill the box."""
+    ext = np.asarray(box[1]) - np.asarray(box[0]) + 2 * cfg.trunc
+    area = 2 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2])
+    side = TSDF_BLOCK * cfg.voxel_size
+    blocks = 2.0 * area / side**2 * (1.0 + 2.0 * cfg.trunc / side)
+    return float(min(np.prod(np.ceil(ext / side) + 1), blocks) * TSDF_BLOCK**3)
+
+
+def check_memory(cfg: ReconstructConfig, box) -> None:
+    """Refuse a TSDF grid that would not fit in memory, before fusing (std::bad_alloc otherwise)."""
+    need = estimate_voxels(cfg, box) * BYTES_PER_VOXEL
+    have = available_memory()
+    if need > 0.8 * have:
+        raise ParameterError(f"--voxel-size {cfg.voxel_size:g} with --trunc {cfg.trunc:g}: the TSDF of this scene "
+                             f"needs about {need / 2**30:.3g} GiB and {have / 2**30:.1f} GiB of memory are available; "
+                             f"use a coarser --voxel-size (0.01 m is the default) or a smaller --trunc / --max-depth")
 
 
 def list_frames(root: Path, split: str, every: int) -> list[FrameRef]:
@@ -216,7 +282,9 @@ def mesh_to_ply_bytes(vertices: np.ndarray, faces: np.ndarray, colors01: np.ndar
     """Binary PLY of a mesh with uchar vertex colours (what trimesh and Open3D both read)."""
     rgba = np.concatenate([np.clip(np.rint(colors01 * 255), 0, 255), np.full((len(colors01), 1), 255)], 1)
     tm = trimesh.Trimesh(vertices, faces, vertex_colors=rgba.astype(np.uint8), process=False)
-    return tm.export(file_type="ply", encoding="binary")
+    data = tm.export(file_type="ply", encoding="binary")
+    magic, fmt, rest = data.split(b"\n", 2)  # "ply", "format ...", then a comment naming the file a twin
+    return b"\n".join([magic, fmt, TWIN_PLY_COMMENT, rest])
 
 
 def reconstruct(cfg: ReconstructConfig) -> dict:
@@ -230,6 +298,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     manifest = manifest_or_none(root)
     refs = list_frames(root, cfg.split, cfg.every)
     poses = [read_pose(r.pose_path) for r in refs]  # every pose checked (rigid) before any fusion
+    check_memory(cfg, observed_box(refs, poses, rig, cfg.max_depth))
 
     bar = tqdm(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress,
                dynamic_ncols=True)

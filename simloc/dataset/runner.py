@@ -52,12 +52,12 @@ def plan_chunks(frames: dict[int, int], chunk: int, done: Callable[[int, int], b
 
 def run_chunks(work: Callable, tasks: list, size: Callable[[object], int], workers: int, init: Callable,
                initargs: tuple, bar=None, close: Callable[[], None] | None = None,
-               env: dict | None = None) -> int:
+               env: dict | None = None, results: list | None = None) -> int:
     """Run `work(task)` over tasks, in this process when one worker suffices, else in a pool of
     spawned processes (never forked: a parent that used OpenCV's or llvmpipe's threads would hand
     its children dead pools). `init(*initargs)` prepares each worker; `close()` tidies up the
-    in-process one; `env` holds variables set (unless set already) while the pool starts.
-    Returns the number of workers used."""
+    in-process one; `env` holds variables set (unless set already) while the pool starts; `results`,
+    when given, receives what each `work(task)` returned. Returns the number of workers used."""
     workers = max(1, min(workers, len(tasks) or 1))
     if not tasks:
         return workers
@@ -65,7 +65,9 @@ def run_chunks(work: Callable, tasks: list, size: Callable[[object], int], worke
         init(*initargs)
         try:
             for t in tasks:
-                work(t)
+                r = work(t)
+                if results is not None:
+                    results.append(r)
                 if bar is not None:
                     bar.update(size(t))
         finally:
@@ -77,7 +79,9 @@ def run_chunks(work: Callable, tasks: list, size: Callable[[object], int], worke
         os.environ.setdefault(k, v)
     try:
         with mp.get_context("spawn").Pool(workers, initializer=init, initargs=initargs) as pool:
-            for t, _ in zip(tasks, pool.imap(work, tasks)):
+            for t, r in zip(tasks, pool.imap(work, tasks)):
+                if results is not None:
+                    results.append(r)
                 if bar is not None:
                     bar.update(size(t))
     finally:

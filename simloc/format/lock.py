@@ -89,14 +89,22 @@ def acquire(folder: str | os.PathLike, what: str, shared: bool = False, name: st
     if folder.exists() and not folder.is_dir():
         raise SimlocError(f"{folder}: exists and is not a folder; {what} needs an output folder")
     created = not folder.exists()
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SimlocError(f"{folder}: cannot create the output folder ({e.strerror or e}); {what} needs a "
+                          f"writable output folder") from None
     path = folder / name
     try:
         fd = _lock_file(path, fcntl.LOCK_SH if shared else fcntl.LOCK_EX, what, wait)
+    except OSError as e:  # a read-only folder: name it, not the lock file in it
+        _undo_created(folder, created)
+        if e.errno not in (errno.EROFS, errno.EACCES, errno.EPERM):
+            raise
+        raise SimlocError(f"{folder}: not writable ({e.strerror or e}); {what} needs a writable output "
+                          f"folder") from None
     except BaseException:
-        if created:
-            with contextlib.suppress(OSError):
-                folder.rmdir()
+        _undo_created(folder, created)
         raise
     try:
         if not shared:
@@ -108,6 +116,12 @@ def acquire(folder: str | os.PathLike, what: str, shared: bool = False, name: st
         if created:
             with contextlib.suppress(OSError):
                 folder.rmdir()  # only when empty
+
+
+def _undo_created(folder: Path, created: bool) -> None:
+    if created:
+        with contextlib.suppress(OSError):
+            folder.rmdir()
 
 
 def lock_files(folder: str | os.PathLike) -> set[str]:

@@ -28,12 +28,13 @@ from simloc.errors import SimlocError
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
+    sequence_numbers,
     seven_scenes_T_color_depth,
     write_camera_json,
     write_split,
 )
 from simloc.format.lock import acquire
-from simloc.format.manifest import read_manifest
+from simloc.format.manifest import read_manifest, world_frame_of
 from simloc.geometry import invert_rigid
 from simloc.render import twin
 from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
@@ -48,6 +49,7 @@ CHUNK = 20  # frames per work unit
 MAX_FRAMES = 10_000_000  # per run; far beyond any dataset of this kind (7-Scenes has 43,000 frames)
 MIN_BYTES_PER_PIXEL = 0.5  # lower bound of a frame's PNG files per pixel, for the free-space check
 RIGS = ("registered", "7scenes")
+DEFAULT_MAX_UNOBSERVED = 0.2
 
 
 @dataclass
@@ -76,7 +78,9 @@ class RenderConfig:
     mesh_options: dict = field(default_factory=dict)  # scene_from_mesh_file options for mesh scenes
     jitter: str | None = None  # "0.2m,15deg": perturb every replayed pose (simloc.render.twin)
     copies: int = 1  # replay every given sequence this many times
-    max_unobserved: float = 0.2  # with jitter: re-draw views of a twin that see no surface in more of the image
+    max_unobserved: float | None = None  # with jitter and a twin: re-draw views that see no surface in more of
+    # the image than this (None: DEFAULT_MAX_UNOBSERVED; refused for a scene that is not a twin)
+    foreign_trajectory: bool = False  # a twin replays poses of a dataset of another world frame (said, recorded)
 
 
 def test_sequence_ids(n: int, m: int) -> list[int]:
@@ -151,15 +155,16 @@ def _render_chunk(task) -> int:
     seq, start, poses, prev = task
     w = _W
     r, sensor, rig = w["renderer"], w["sensor"], w["rig"]
-    done = 0
+    done = unmoved = 0
     views = w["views"]
     for i, T in enumerate(poses):
         index = start + i
         T_prev = prev if i == 0 else poses[i - 1]
         if views.get("jitter") is not None:
-            T, T_prev, rgb, depth_ideal, flags, _ = twin.draw_view(
+            T, T_prev, rgb, depth_ideal, flags, draws = twin.draw_view(
                 lambda T_: r.render(T_, w["K_depth"]), T, T_prev, views["jitter"], views["free"],
                 views["max_unobserved"] if views["twin"] else None, frame_rng(w["seed"], seq, index, 2))
+            unmoved += draws == 0
         else:
             rgb, depth_ideal, flags = r.render(T, w["K_depth"])
         if views.get("twin"):
@@ -176,23 +181,38 @@ def _render_chunk(task) -> int:
         flags = None if flags is None else sc.pick(flags)
         write_frame(w["out"], seq, index, rgb, depth, depth_ideal, flags, T)
         done += 1
-    return done
+    return done, unmoved
 
 
 # ---------------------------------------------------------------- parent side
 
+def _max_unobserved(cfg: RenderConfig) -> float:
+    return DEFAULT_MAX_UNOBSERVED if cfg.max_unobserved is None else cfg.max_unobserved
+
+
 def _view_setup(cfg: RenderConfig, spec, replay):
-    """Checks --jitter/--copies/--max-unobserved; returns (replay with copies, their identity entries)."""
+    """Checks --jitter/--copies/--max-unobserved and a twin's trajectory world frame; returns (replay
+    with copies, their identity entries)."""
+    if cfg.max_unobserved is not None and not spec.twin:
+        raise SimlocError(f"--max-unobserved: only for a digital twin (a mesh of simloc reconstruct with its "
+                          f"TWIN.json beside it); {spec.source} is not one")
     if replay is None:
         if cfg.jitter or cfg.copies != 1:
             raise SimlocError("--jitter and --copies need --trajectory (they perturb and repeat given poses)")
+        if cfg.foreign_trajectory:
+            raise SimlocError("--foreign-trajectory needs --trajectory and a digital twin --scene")
         return None, {}
     if cfg.jitter:
-        twin.parse_jitter(cfg.jitter)
+        jitter = twin.parse_jitter(cfg.jitter)
+        twin.check_jitter_in_scene(jitter, spec, cfg.jitter)
+    if spec.twin:
+        _check_trajectory_frame(cfg, spec)
+    elif cfg.foreign_trajectory:
+        raise SimlocError(f"--foreign-trajectory: only for a digital twin --scene; {spec.source} is not one")
     if spec.twin and cfg.trajectory_align:
         raise SimlocError(f"--trajectory-align: {spec.source} is a digital twin, whose poses are its source's "
                           f"({spec.twin.get('world_frame')}); aligning would move them out of that frame")
-    if not 0.0 <= cfg.max_unobserved <= 1.0:
+    if not 0.0 <= _max_unobserved(cfg) <= 1.0:
         raise SimlocError(f"--max-unobserved {cfg.max_unobserved}: expected a share between 0 and 1")
     ident = {}
     if cfg.copies != 1 or cfg.jitter:
@@ -201,16 +221,43 @@ def _view_setup(cfg: RenderConfig, spec, replay):
         from_split_file = len(cfg.trajectory) == 1 and (Path(cfg.trajectory[0]) / "TestSplit.txt").is_file()
         replay, sources = twin.expand_copies(replay, cfg.copies, keep_test=from_split_file or not cfg.jitter)
         ident = {"jitter": twin.parse_jitter(cfg.jitter).to_json() if cfg.jitter else None, "copies": cfg.copies,
-                 "max_unobserved": cfg.max_unobserved if (cfg.jitter and spec.twin) else None,
+                 "max_unobserved": _max_unobserved(cfg) if (cfg.jitter and spec.twin) else None,
                  "sequence_sources": {str(k): {"sequence": s, "copy": c} for k, (s, c) in sources.items()}}
     return replay, ident
+
+
+def trajectory_world_frame(path: str | Path) -> str | None:
+    """The world frame of a --trajectory's poses: its dataset's (a scene folder, or the scene folder
+    of a sequence folder), or None when the poses name no dataset (a TUM file, a lone folder)."""
+    p = Path(path)
+    if p.is_dir() and sequence_numbers(p):
+        return world_frame_of(p)
+    q = p.parent
+    if p.is_dir() and any((q / n).is_file() for n in ("manifest.json", "TrainSplit.txt", "TestSplit.txt")):
+        return world_frame_of(q)
+    return None
+
+
+def _check_trajectory_frame(cfg: RenderConfig, spec) -> None:
+    """A twin replays poses of its own world frame only, unless --foreign-trajectory (then said)."""
+    want = spec.twin.get("world_frame")
+    for t in cfg.trajectory:
+        got = trajectory_world_frame(t)
+        if got is None or got == want:
+            continue
+        if not cfg.foreign_trajectory:
+            raise SimlocError(f"--trajectory {t}: its poses are in world frame {got!r}, but the twin {spec.source} "
+                              f"is in {want!r}; a twin replays poses of its own world frame (or pass "
+                              f"--foreign-trajectory to take them as poses in the twin's frame)")
+        print(f"simloc render: warning: --foreign-trajectory: the poses of {t} (world frame {got!r}) are taken "
+              f"as poses in the twin's world frame {want!r}; the manifest records it", file=sys.stderr)
 
 
 def _view_options(cfg: RenderConfig, spec, built) -> dict:
     """What render workers need to draw twin views and jittered poses."""
     jitter = twin.parse_jitter(cfg.jitter) if cfg.jitter else None
     return {"twin": spec.twin is not None, "jitter": jitter, "free": built.free if jitter else None,
-            "max_unobserved": cfg.max_unobserved}
+            "max_unobserved": _max_unobserved(cfg)}
 
 
 def _scene_digest(spec) -> str:
@@ -362,6 +409,36 @@ def render_dataset(cfg: RenderConfig) -> dict:
         return _render_into(job, cfg, spec, plans, mine, identity, rig, replay, n_seq)
 
 
+JITTER_PROBES = 20  # recorded poses tried before rendering, to refuse a --jitter that moves none
+
+
+def _check_jitter_feasible(cfg: RenderConfig, built, poses: dict, mine) -> None:
+    """Refuse, before any frame is written, a --jitter under which no probed pose keeps a free path."""
+    allT = [T for p in mine for T in poses[p.seq]]
+    if not allT:
+        return
+    jitter = twin.parse_jitter(cfg.jitter)
+    pick = np.unique(np.linspace(0, len(allT) - 1, min(JITTER_PROBES, len(allT))).round().astype(int))
+    rng = np.random.default_rng([cfg.seed, 0x717])
+    if not any(twin.any_free_draw(built.free, np.asarray(allT[k]), jitter, rng) for k in pick):
+        raise SimlocError(f"--jitter {cfg.jitter}: none of {len(pick)} recorded poses could be moved (each of "
+                          f"{twin.MAX_DRAWS} draws left the scene's free space or crossed a surface); every frame "
+                          f"would be the recorded pose. Use a smaller translation")
+
+
+def _report_unmoved(cfg: RenderConfig, unmoved: int, total: int, is_twin: bool) -> dict:
+    """Say how many poses --jitter could not move (the recorded pose was written); fail when none moved."""
+    if total and unmoved == total:
+        raise SimlocError(f"--jitter {cfg.jitter}: none of the {total} poses could be moved within the bounds"
+                          + (f" with at most --max-unobserved {_max_unobserved(cfg)} of unobserved pixels"
+                             if is_twin else ""))
+    if unmoved:
+        print(f"simloc render: warning: --jitter {cfg.jitter}: {unmoved} of {total} poses could not be moved "
+              f"({twin.MAX_DRAWS} draws each); their recorded pose was written (manifest: jitter_unmoved)",
+              file=sys.stderr)
+    return {"frames": int(unmoved), "of": int(total)}
+
+
 def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, replay, n_seq) -> dict:
     out = job.out
     i, n = cfg.shard
@@ -373,6 +450,8 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
             poses[p.seq] = replay.sequences[p.seq].T_world_cam
         else:
             poses[p.seq] = plan_sequence(built, p.seq - 1, n_seq, p.frames, cfg.seed, motion)
+    if cfg.jitter:
+        _check_jitter_feasible(cfg, built, poses, mine)
     chunks, skipped = plan_chunks({p.seq: p.frames for p in mine}, CHUNK,
                                   lambda seq, k: frame_complete(out, seq, k))
     tasks = []
@@ -389,6 +468,9 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
         "twin": {"mesh": str(Path(spec.source).resolve()), "source": spec.twin.get("source"),
                  "world_frame": spec.twin.get("world_frame")} if spec.twin else None,
         "frames_total": sum(p.frames for p in plans),
+        "trajectory_world_frames": {str(t): trajectory_world_frame(t) for t in cfg.trajectory} if cfg.trajectory
+        else None,
+        "foreign_trajectory": bool(cfg.foreign_trajectory),
         "shard": f"{i}/{n}" if n > 1 else None,
         "rendered_sequences": [p.seq for p in plans] if n == 1 else [],
         "files": {"color": "RGB PNG", "depth": "uint16 PNG, mm, 65535 = invalid",
@@ -411,20 +493,32 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
     initargs = (built.geometry, cfg.width, cfg.height, cfg.gl, cfg.sensor, cfg.sensor_params, cfg.seed,
                 rig.to_json(), str(out), cfg.fps, _view_options(cfg, spec, built))
     t0 = time.perf_counter()
+    results: list = []
     bar = tqdm(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0,
                dynamic_ncols=True)
     try:
         workers = run_chunks(_render_chunk, tasks, lambda t: len(t[2]), cfg.workers or os.cpu_count() or 1,
                              _worker_init, initargs, bar=bar, close=_close_worker,
-                             env={"LP_NUM_THREADS": "1"})  # one llvmpipe thread per worker process
+                             env={"LP_NUM_THREADS": "1"},  # one llvmpipe thread per worker process
+                             results=results)
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
+    extra = {}
+    if cfg.jitter:
+        try:
+            extra = {"jitter_unmoved": _report_unmoved(cfg, sum(u for _, u in results), total, spec.twin is not None)}
+        except SimlocError as e:
+            if not job.fresh:
+                raise SimlocError(f"{e}; the frames hold the recorded poses and the manifest is marked "
+                                  f"incomplete") from None
+            clear_listed(out, "simloc render")  # frames of nothing but recorded poses: none is kept
+            raise SimlocError(f"{e}; nothing was kept") from None
     with _manifest_lock(out, n):
         if n > 1:
             done = set(read_manifest(out).get("rendered_sequences", [])) | {p.seq for p in mine}
-            job.finish(rendered_sequences=sorted(done), complete=done >= {p.seq for p in plans})
+            job.finish(rendered_sequences=sorted(done), complete=done >= {p.seq for p in plans}, **extra)
         else:
-            job.finish()
+            job.finish(**extra)
     return {"out": str(out), "rendered": total, "skipped": skipped, "seconds": seconds,
             "fps": total / seconds if seconds > 0 and total else 0.0, "workers": workers}

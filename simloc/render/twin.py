@@ -55,6 +55,20 @@ def parse_jitter(text: str) -> Jitter:
     return Jitter(t, float(np.radians(r)))
 
 
+def check_jitter_in_scene(jitter: Jitter, spec, text: str) -> None:
+    """Refuse a translation bound larger than the scene: no move longer than the diagonal of its
+    camera volume stays inside it (and a path check along it would cost memory without bound)."""
+    cam = getattr(spec, "camera", None)
+    if cam is None:
+        return
+    ext = np.abs(np.subtract(cam.volume_max, cam.volume_min, dtype=np.float64))
+    diag = float(np.linalg.norm(ext))
+    if jitter.max_translation > diag:
+        raise ParameterError(f"--jitter {text}: {jitter.max_translation:g} m is larger than the scene, whose camera "
+                             f"volume is {' x '.join(f'{v:.2f}' for v in ext)} m ({diag:.2f} m across); expected "
+                             f"at most {diag:.2f} m (a hand-held perturbation is usually 0.05-0.5 m)")
+
+
 def perturbation(jitter: Jitter, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """A random (R_delta (3, 3), t_delta (3,)) within the bounds (see the module docstring)."""
     d = rng.normal(size=3)
@@ -75,12 +89,26 @@ def perturb(T_world_cam: np.ndarray, R_delta: np.ndarray, t_delta: np.ndarray) -
 
 
 def path_is_free(free, a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether the segment a -> b keeps MIN_CLEARANCE (or the clearance at a, if less) from surfaces."""
-    n = max(2, int(np.ceil(np.linalg.norm(b - a) / (0.25 * free.pitch))) + 1)
+    """Whether the segment a -> b keeps MIN_CLEARANCE (or the clearance at a, if less) from surfaces.
+    A segment longer than the free-space grid leaves it, so is not free (checked without sampling it)."""
+    length = float(np.linalg.norm(b - a))
+    span = float(np.linalg.norm(np.asarray(np.shape(free.clearance)) * free.pitch))
+    if not np.isfinite(length) or length > span:
+        return False
+    n = max(2, int(np.ceil(length / (0.25 * free.pitch))) + 1)
     pts = a[None] + np.linspace(0.0, 1.0, n)[:, None] * (b - a)[None]
     c = free.clearance_at(pts)
     need = min(MIN_CLEARANCE, 0.999 * float(c[0]))
     return bool(np.all(c[1:] >= need)) and need > 0
+
+
+def any_free_draw(free, T_rec: np.ndarray, jitter: Jitter, rng: np.random.Generator) -> bool:
+    """Whether one of MAX_DRAWS perturbations of T_rec keeps a free path (draw_view's first test)."""
+    for _ in range(MAX_DRAWS):
+        _, t = perturbation(jitter, rng)
+        if path_is_free(free, T_rec[:3, 3], T_rec[:3, 3] + t):
+            return True
+    return False
 
 
 def expand_copies(replay: Replay, copies: int, keep_test: bool = True) -> tuple[Replay, dict]:

@@ -29,6 +29,7 @@ CAMERA_MODES = ("auto", "inside", "outside")
 UP_AXES = ("auto", "z", "y")
 MAX_IMAGE_SIDE = 1024  # texels; larger textures are downscaled into the atlas
 TWIN_FORMAT = "simloc-twin"  # TWIN.json's "format": the mesh is a digital twin (simloc reconstruct)
+TWIN_PLY_COMMENT = b"comment simloc-twin: written by simloc reconstruct; its TWIN.json lies beside it"
 TWIN_SHAPE = {"world_frame": str, "source": {"data": str, "split?": str}, "bounds?": [[float]]}
 
 
@@ -152,6 +153,10 @@ def read_twin_info(mesh_path: str | Path) -> dict | None:
     """The TWIN.json beside a mesh file written by `simloc reconstruct`, or None for other meshes."""
     p = twin_json_path(mesh_path)
     if not p.is_file():
+        if _ply_says_twin(mesh_path):
+            raise MeshFileError(f"{mesh_path}: a digital twin (written by simloc reconstruct) without its {p.name}; "
+                                f"it would render as a plain mesh in a new world frame. Put {p.name} back beside it "
+                                f"(or reconstruct again)")
         return None
     try:
         info = json.loads(p.read_text(encoding="utf-8"))
@@ -160,7 +165,24 @@ def read_twin_info(mesh_path: str | Path) -> dict | None:
     if not isinstance(info, dict) or info.get("format") != TWIN_FORMAT:
         return None
     check_shape(info, TWIN_SHAPE, p)  # the fields a render of the twin reads
+    mesh = info.get("mesh")
+    if isinstance(mesh, str) and mesh and mesh != Path(mesh_path).name:
+        raise MeshFileError(f"{p}: field 'mesh' names {mesh!r}, not {Path(mesh_path).name!r}: this description "
+                            f"belongs to another mesh (rename both files together, or fix the field)")
     return info
+
+
+def _ply_says_twin(mesh_path: str | Path) -> bool:
+    """Whether a PLY file's header carries simloc reconstruct's twin comment."""
+    path = Path(mesh_path)
+    if path.suffix.lower() != ".ply" or not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False
+    return TWIN_PLY_COMMENT in head.split(b"end_header", 1)[0]
 
 
 def up_rotation(path: str | Path, up: str) -> tuple:

@@ -6,7 +6,10 @@ Effects, in the order applied, each switchable by name (the sensor's `off` list)
   (`exposure_s`), from the trajectory's own velocity (ctx.T_world_cam_prev -> ctx.T_world_cam,
   ctx.fps) and an assumed scene depth `blur_depth_m` for the translational part. One kernel per
   frame (rotation about the optical axis is not modelled; projected with ctx.K_depth, which in the
-  7scenes rig is 585/525 of the colour camera's focal length).
+  7scenes rig is 585/525 of the colour camera's focal length). A pose-to-pose jump no hand-held
+  camera makes in one frame (faster than MAX_SPEED_M_S or MAX_TURN_RAD_S: poses sampled
+  independently, a trajectory with a gap) is a cut and gets no blur, and the blur is at most
+  MAX_BLUR_PX long, so no pose pair can ask for a kernel beyond what an exposure produces.
 - ``exposure``: slow auto-exposure drift, gain exp(exposure_drift * g(t)), g a smooth
   unit-variance sum of sinusoids (periods 4-20 s) whose phases come from (seed, sequence): a
   function of the frame index, not of state, so frames can be made in any order.
@@ -32,6 +35,12 @@ from simloc.sensors.base import FrameContext
 from simloc.sensors.noise import GAUSS_LUT
 
 COLOR_EFFECTS = ("motion_blur", "exposure", "white_balance", "vignetting", "color_noise", "jpeg")
+# Beyond these speeds two consecutive poses are a cut, not motion. A hand-held 7-Scenes walk moves
+# about 0.2 m/s and 45 deg/s (7.4 mm, 1.5 deg a frame at 30 frames/s); fast hand-held turns reach a
+# few hundred deg/s and a walking camera 1-2 m/s.
+MAX_SPEED_M_S = 5.0
+MAX_TURN_RAD_S = float(np.radians(720.0))
+MAX_BLUR_PX = 160.0  # longest streak drawn, px: a 720 deg/s turn in a 20 ms exposure at f = 585 moves 147 px
 
 
 @dataclass(frozen=True)
@@ -90,6 +99,8 @@ def blur_vector_px(ctx: FrameContext, shape, exposure_s: float, depth_m: float) 
     if ctx.T_world_cam is None or ctx.T_world_cam_prev is None or exposure_s <= 0:
         return np.zeros(2)
     T_prev_cur = np.linalg.inv(np.asarray(ctx.T_world_cam_prev)) @ np.asarray(ctx.T_world_cam)
+    if is_cut(T_prev_cur, ctx.fps):
+        return np.zeros(2)
     K = np.asarray(ctx.K_depth, dtype=np.float64)
     h, w = shape[:2]
     ray = np.linalg.solve(K, [(w - 1) / 2, (h - 1) / 2, 1.0])
@@ -102,11 +113,25 @@ def blur_vector_px(ctx: FrameContext, shape, exposure_s: float, depth_m: float) 
     return (uv_cur - uv_prev) * (exposure_s * ctx.fps)
 
 
+def is_cut(T_prev_cur: np.ndarray, fps: float) -> bool:
+    """Whether the relative pose between consecutive frames is a jump no camera makes in one frame
+    (faster than MAX_SPEED_M_S or MAX_TURN_RAD_S at `fps`), or not a finite pose at all."""
+    T = np.asarray(T_prev_cur, np.float64)
+    if not np.all(np.isfinite(T)) or not (np.isfinite(fps) and fps > 0):
+        return True
+    cos = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return bool(np.linalg.norm(T[:3, 3]) * fps > MAX_SPEED_M_S or np.arccos(cos) * fps > MAX_TURN_RAD_S)
+
+
 def line_kernel(vec_px: np.ndarray) -> np.ndarray | None:
-    """Normalised kernel of a centred line segment `vec_px` long; None if shorter than 0.5 px."""
+    """Normalised kernel of a centred line segment `vec_px` long (at most MAX_BLUR_PX: a longer
+    vector is shortened along its direction); None if shorter than 0.5 px or not finite."""
+    vec_px = np.asarray(vec_px, np.float64)
     length = float(np.hypot(*vec_px))
-    if length < 0.5:
+    if not np.isfinite(length) or length < 0.5:
         return None
+    if length > MAX_BLUR_PX:
+        vec_px, length = vec_px * (MAX_BLUR_PX / length), MAX_BLUR_PX
     r = int(np.ceil(length / 2)) + 1
     k = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
     n = int(np.ceil(length * 2)) + 1

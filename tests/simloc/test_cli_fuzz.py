@@ -16,14 +16,16 @@ import pytest
 import trimesh
 
 from simloc.commands.cli import main
-from simloc.format import CameraRig, write_camera_json, write_depth_png, write_pose
+from simloc.dataset.reconstruct import mesh_to_ply_bytes
+from simloc.format import CameraRig, write_camera_json, write_color_png, write_depth_png, write_pose, write_split
 
 ROOM = ["--scene", "room", "--frames", "12", "--sequences", "3", "--test-sequences", "1",
         "--width", "64", "--height", "48", "--no-progress", "--workers", "1"]
 
 
-def _dataset(root, manifest=None, camera=None) -> None:
-    """A one-frame dataset as simloc writes it (or with the given manifest / camera.json text)."""
+def _dataset(root, manifest=None, camera=None, full=False) -> None:
+    """A one-frame dataset as simloc writes it (or with the given manifest / camera.json text);
+    full: with colour, depth and split files too (what reconstruct reads)."""
     (root / "seq-01").mkdir(parents=True)
     m = {"format": "7scenes", "simloc_version": "0", "seed": 0, "sequences": [1], "train_sequences": [1],
          "test_sequences": [], "frames_per_sequence": {"1": 1}, "complete": True,
@@ -35,6 +37,26 @@ def _dataset(root, manifest=None, camera=None) -> None:
         (root / "camera.json").write_text(camera)
     write_depth_png(root / "seq-01" / "frame-000000.depth.ideal.png", np.full((24, 32), 2.0, np.float32))
     write_pose(root / "seq-01" / "frame-000000.pose.txt", np.eye(4))
+    if full:  # and a test sequence of one frame
+        (root / "seq-02").mkdir()
+        write_pose(root / "seq-02" / "frame-000000.pose.txt", np.eye(4))
+        for seq in ("seq-01", "seq-02"):
+            write_depth_png(root / seq / "frame-000000.depth.png", np.full((24, 32), 2.0, np.float32))
+            write_color_png(root / seq / "frame-000000.color.png", np.zeros((24, 32, 3), np.uint8))
+        write_depth_png(root / "seq-02" / "frame-000000.depth.ideal.png", np.full((24, 32), 2.0, np.float32))
+        write_split(root / "TrainSplit.txt", [1])
+        write_split(root / "TestSplit.txt", [2])
+
+
+def _twin(path, world_frame: str, mesh_name: str | None = None, with_json: bool = True) -> None:
+    """A box room written as `simloc reconstruct` writes a twin (PLY with its comment, TWIN.json)."""
+    box = trimesh.creation.box((3.0, 3.0, 0.6))  # low: a long jitter leaves it
+    box.invert()
+    path.write_bytes(mesh_to_ply_bytes(box.vertices, box.faces, np.full((len(box.vertices), 3), 0.5)))
+    if with_json:
+        path.with_suffix(".json").write_text(json.dumps(
+            {"format": "simloc-twin", "mesh": mesh_name or path.name, "world_frame": world_frame,
+             "source": {"data": "somewhere", "split": "train"}}))
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +82,11 @@ def inputs(tmp_path_factory):
     (d / "notsimloc" / "seq-05" / "frame-000000.pose.txt").write_text("a real 7-Scenes frame")
     (d / "notsimloc" / "seq-09").mkdir()
     (d / "notsimloc" / "seq-09" / "mydata.txt").write_text("mine")
+    _dataset(d / "full", full=True)
+    _twin(d / "twin.ply", "folder:full")  # the twin of `full` (whose manifest names no scene)
+    _twin(d / "twin_other.ply", "scene:sim-chess@0123")  # a twin of another world frame
+    _twin(d / "orphan.ply", "folder:full", with_json=False)  # its TWIN.json lost
+    _twin(d / "renamed.ply", "folder:full", mesh_name="room.ply")  # TWIN.json of another mesh
     return d
 
 
@@ -122,6 +149,30 @@ CASES = [
     ("render {R} --resume --out {i}/ds_list", "ds_list/manifest.json: top level: expected an object"),
     ("render {R} --resume --out {i}/ds_int", "field 'frames_per_sequence': expected an object, got 600"),
     ("render {R} --resume --out {i}/ds", "different settings"),
+    # render: twins, --jitter, colour effects (issue 23)
+    ("render {R} --off nosuch --out {o}", "kinect_v1: unknown effect(s) ['nosuch']"),
+    ("render {R} --sensor ideal --off motion_blur --out {o}", "--off motion_blur: the ideal sensor model has no"),
+    ("render --scene {i}/twin.ply --trajectory {i}/full --jitter 1e9m,5deg --out {o}",
+     "--jitter 1e9m,5deg: 1e+09 m is larger than the scene"),
+    ("render --scene {i}/twin.ply --trajectory {i}/full --jitter 50m,5deg --out {o}",
+     "--jitter 50m,5deg: 50 m is larger than the scene"),
+    ("render --scene {i}/twin.ply --trajectory {i}/full --jitter 2.5m,5deg --out {o}",
+     "--jitter 2.5m,5deg: none of 2 recorded poses could be moved"),
+    ("render --scene {i}/twin_other.ply --trajectory {i}/full --out {o}",
+     "its poses are in world frame 'folder:full', but the twin"),
+    ("render --scene {i}/twin_other.ply --trajectory {i}/full/seq-01 --out {o}", "a twin replays poses of its own"),
+    ("render --scene {i}/cube.ply --trajectory {i}/full --foreign-trajectory --out {o}",
+     "--foreign-trajectory: only for a digital twin"),
+    ("render {R} --max-unobserved 0.5 --out {o}", "--max-unobserved: only for a digital twin"),
+    ("render --scene {i}/twin.ply --trajectory {i}/full --max-unobserved 2 --out {o}", "argument --max-unobserved"),
+    ("render --scene {i}/twin.ply --trajectory {i}/full --copies 1000000000 --out {o}", "argument --copies"),
+    ("render --scene {i}/orphan.ply --trajectory {i}/full --out {o}", "orphan.ply: a digital twin (written by "
+     "simloc reconstruct) without its orphan.json"),
+    ("render --scene {i}/renamed.ply --trajectory {i}/full --out {o}", "renamed.json: field 'mesh' names 'room.ply'"),
+    # reconstruct: grids that cannot be fused (issue 23)
+    ("reconstruct --data {i}/full --out {o}/t.ply --voxel-size 1e-5 --trunc 1e-4", "GiB of memory are available"),
+    ("reconstruct --data {i}/full --out {o}/t.ply --voxel-size 1e6 --trunc 3e6", "--voxel-size 1000000.0: expected "
+     "at most 0.5 m"),
     # degrade
     ("degrade --in {i}/nowhere --out {o}", "--in"),
     ("degrade --in {i}/notsimloc --out {o}", "notsimloc/manifest.json: not found"),
