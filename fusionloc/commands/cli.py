@@ -8,6 +8,7 @@ corrupt files and unknown names; `OSError`) end in one message and exit status 2
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -76,7 +77,7 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
         p.add_argument("--extra-train", action="append", default=[], metavar="DIR",
                        help="extra training data in --data's world frame (repeatable), e.g. renders of its "
                             "digital twin; its manifest must name --data's world frame")
-        p.add_argument("--extra-ratio", type=float, default=None,
+        p.add_argument("--extra-ratio", type=numeric(float, 0, 1, hi_open=True), default=None,
                        help="share of every batch drawn from --extra-train data, in [0, 1) "
                             "(default: in proportion to their frames)")
         p.add_argument("--model", default="fusionloc",
@@ -194,6 +195,17 @@ def cmd_train(a) -> int:
     from fusionloc.training.train import train
 
     cfg = train_config_from_args(a)
+    if cfg.extra_ratio is not None:
+        from fusionloc.data.extra import check_ratio_for_batch
+
+        if not cfg.extra_train:
+            raise FusionlocError("--extra-ratio needs --extra-train (it is the share of each batch drawn from "
+                                 "that data)")
+        check_ratio_for_batch(cfg.extra_ratio, cfg.batch_size)
+    if cfg.extra_train:
+        from fusionloc.data.extra import check_distinct
+
+        check_distinct(cfg.data, cfg.extra_train)
     if not cfg.out:
         cfg.out = str(Path("runs") / f"{Path(a.data).resolve().name}-{a.model}")
     if int(os.environ.get("RANK", "0")) == 0:  # one lock per job: torchrun's ranks share the folder
@@ -205,8 +217,15 @@ def cmd_train(a) -> int:
     return 0
 
 
+def _check_map_flag(a) -> None:
+    if a.map and not a.refine:
+        raise FusionlocError(f"--map {a.map}: only used with --refine icp (the map is what ICP aligns the depth to)")
+
+
 def cmd_eval(a) -> int:
     from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+
+    _check_map_flag(a)
 
     m = evaluate(EvalConfig(data=a.data, checkpoint=a.checkpoint, split=a.split, out=a.out,
                             device=a.device, batch_size=a.batch_size, workers=a.workers,
@@ -239,6 +258,7 @@ def cmd_predict(a) -> int:
     from fusionloc.data.poses import pose_to_tq
     from fusionloc.evaluation.predict import predict_files
 
+    _check_map_flag(a)
     extra = {}
     if a.refine:
         from fusionloc.evaluation.predict import predict_and_refine_files
@@ -337,8 +357,14 @@ def cmd_study(a) -> int:
     base = train_config_from_args(a)
     models = [m.strip() for m in a.models.split(",") if m.strip()]
     conditions = study_module.split_conditions(a.depth)
-    # shards of one study (a job array) share its folder; anything else writes it alone
-    with acquire(a.out, "fusionloc study --out", shared=bool(a.shard)):
+    from fusionloc.experiments.labels import parse_labels
+
+    parse_labels(a.labels)  # before the folder is locked (and perhaps created)
+    shard = study_module.parse_shard(a.shard) if a.shard else None
+    # shards of one study (a job array) share its folder, each shard runs once; anything else writes it alone
+    with acquire(a.out, "fusionloc study --out", shared=shard is not None), \
+            (acquire(a.out, f"fusionloc study --shard {shard[0]}/{shard[1]}",
+                     name=f".simloc.shard-{shard[0]}-of-{shard[1]}.lock") if shard else contextlib.nullcontext()):
         path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
                                       workers_degrade=a.degrade_workers, labels=a.labels,
                                       reference=a.reference or "ideal", refine=a.refine, shard=a.shard)

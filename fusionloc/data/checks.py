@@ -37,7 +37,7 @@ METRICS_OPTIONAL = {
 CHECKPOINT_FIELDS = {"model": str, "model_config": dict, "data_config": dict,
                      "normalization": dict, "state_dict": dict}
 CHECKPOINT_OPTIONAL = {"rig": dict, "epoch": int, "seed": int, "metrics": dict,
-                       "best": (dict, type(None)), "train_config": dict}
+                       "best": (dict, type(None)), "train_config": dict, "world_frame": str}
 NORMALIZATION_FIELDS = {"mean": (list, tuple), "scale": NUMBER}
 
 

@@ -42,8 +42,30 @@ class ExtraSource:
         return {"path": self.path, "frames": self.frames, "world_frame": self.world_frame, "twin": self.twin}
 
 
+def check_distinct(data: str | Path, extras: list[str | Path]) -> None:
+    """No --extra-train folder is --data itself or given twice: its frames would count twice, and
+    --data's held-out validation frames would enter training through it."""
+    seen = {Path(data).resolve(): f"--data {data}"}
+    for e in extras:
+        key = Path(e).resolve()
+        if key in seen:
+            raise ConfigError(f"--extra-train {e}: the same folder as {seen[key]}; its frames would be counted twice"
+                              + (" and the validation frames held out of --data would enter training"
+                                 if seen[key].startswith("--data") else "") + "; give each dataset once")
+        seen[key] = f"--extra-train {e}"
+
+
+def check_ratio_for_batch(ratio: float, batch_size: int) -> None:
+    """--extra-ratio leaves at least one real frame in every batch of `batch_size`."""
+    check_ratio(ratio)
+    if ratio > 0 and math.ceil(ratio * batch_size - 1e-9) >= batch_size:
+        raise ConfigError(f"--extra-ratio {ratio} leaves no real frame in some batches of --batch-size {batch_size} "
+                          f"(expected at most {(batch_size - 1) / batch_size:g})")
+
+
 def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
     """World frames of the extra datasets, checked to be the one of `data`; raises ConfigError."""
+    check_distinct(data, extras)
     want = world_frame_of(data)
     out = []
     for e in extras:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,9 +21,11 @@ from fusionloc.data.reader import SevenScenesReader
 from fusionloc.evaluation.inference import predict_dataset, resolve_device
 from fusionloc.evaluation.metrics import summarize_errors, translation_error
 from fusionloc.evaluation.plots import plot_error_cdf, plot_errors_along, plot_trajectories
-from fusionloc.evaluation.refine import refine_eval
+from fusionloc.evaluation.refine import IcpConfig, PointMap, check_map_world_frame, refine_eval
 from fusionloc.models.checkpoint import configs_from_checkpoint, load_checkpoint, model_from_checkpoint
-from simloc.format import atomic_write_json, atomic_write_text
+from simloc.format import atomic_write_json, atomic_write_text, world_frame_of
+
+log = logging.getLogger("fusionloc.evaluation")
 
 PRED_COLUMNS = ["frame", "sequence", "index",
                 "tx_pred", "ty_pred", "tz_pred", "qw_pred", "qx_pred", "qy_pred", "qz_pred",
@@ -87,9 +90,42 @@ def evaluate(cfg: EvalConfig) -> dict:
     dcfg.cache = False
     root = Path(cfg.data)
     reader = SevenScenesReader(root, cfg.split, skip_bad=dcfg.skip_bad, max_frames=cfg.max_frames)
-    # the output folder must be writable before the (long) inference, not after it
+    frames = check_world_frame(ckpt, cfg.checkpoint, root)
+    # the map and the output folder must be usable before the (long) inference, not after it
+    pmap = None
+    if cfg.refine and cfg.map:
+        check_map_world_frame(cfg.map, root)
+        pmap = PointMap.from_file(cfg.map, IcpConfig())
     out = check_output_dir(Path(cfg.out) if cfg.out
                            else Path(cfg.checkpoint).parent / f"eval_{cfg.split}")
+    created = not out.exists()
+    try:
+        return _evaluate_into(out, cfg, ckpt, model, device, dcfg, norm, root, reader, pmap, frames)
+    except BaseException:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a failed evaluation leaves no empty folder behind
+        raise
+
+
+def check_world_frame(ckpt: dict, path: str, root: Path) -> dict:
+    """Warn when the checkpoint was trained in another world frame than --data's (its poses then
+    mean other places: the errors say nothing of localisation). Returns the two frames (None when
+    the checkpoint predates the record and its training data is gone)."""
+    train_wf = ckpt.get("world_frame")
+    if train_wf is None:  # checkpoints before the record: the training data's, if it is still there
+        data = (ckpt.get("train_config") or {}).get("data")
+        train_wf = world_frame_of(data) if data and Path(data).is_dir() else None
+    data_wf = world_frame_of(root)
+    if train_wf is not None and train_wf != data_wf:
+        log.warning("%s was trained in world frame %r, but --data %s is in %r (another scene or world frame): "
+                    "its poses are not comparable, so the errors measure no localisation", path, train_wf, root,
+                    data_wf)
+    return {"train_world_frame": train_wf, "data_world_frame": data_wf,
+            "world_frame_mismatch": train_wf is not None and train_wf != data_wf}
+
+
+def _evaluate_into(out: Path, cfg: EvalConfig, ckpt: dict, model, device, dcfg, norm, root: Path, reader,
+                   pmap, frames: dict) -> dict:
     ds = PoseDataset(reader, model.inputs, dcfg, norm, train=False, seed=int(ckpt.get("seed", 0)))
     res = predict_dataset(model, ds, device, cfg.batch_size, cfg.workers, cfg.progress,
                           desc=f"eval {ckpt['model']}")
@@ -99,7 +135,7 @@ def evaluate(cfg: EvalConfig) -> dict:
     extra_cols, extra_rows, extra_metrics = [], [[] for _ in refs], {}
     if cfg.refine:
         extra_cols, extra_rows, extra_metrics = refine_eval(cfg.refine, cfg.map, root, reader, res, out,
-                                                            ckpt["model"], cfg.progress)
+                                                            ckpt["model"], cfg.progress, pmap=pmap)
     seqs = np.array([r.sequence for r in refs])
     fidx = np.array([r.index for r in refs])
     buf = io.StringIO()
@@ -124,6 +160,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         "split": cfg.split,
         "dataset": dataset_info(root),
         "model_config": ckpt["model_config"],
+        **frames,
         **extra_metrics,
     })
     with naming_path(out / "metrics.json"):

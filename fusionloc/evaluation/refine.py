@@ -13,6 +13,7 @@ not, the refined pose is the regressed one (what a real system falls back to).
 
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -20,7 +21,7 @@ import numpy as np
 
 from fusionloc.data.poses import pose_to_tq
 from fusionloc.errors import ConfigError
-from simloc.format import PinholeIntrinsics
+from simloc.format import PinholeIntrinsics, world_frame_of
 
 REFINE_METHODS = ("icp",)
 
@@ -114,17 +115,28 @@ class PointMap:
         """A mesh (sampled on its surface, with its normals) or a point cloud (.ply, .pcd, ...)."""
         o3d = _o3d()
         p = Path(path)
+        if p.is_dir():
+            raise ConfigError(f"--map {p}: is a folder; expected a mesh or point cloud file (.ply, .pcd, .obj, ...)")
         if not p.is_file():
             raise ConfigError(f"--map {p}: file not found")
-        mesh = o3d.io.read_triangle_mesh(str(p))
+        if p.suffix.lower() == ".ply":  # RPly prints its own complaint about a bad header: refuse it first
+            with open(p, "rb") as f:
+                if f.read(4).rstrip() != b"ply":
+                    raise ConfigError(f"--map {p}: not a PLY file (it does not start with 'ply'); expected a mesh "
+                                      f"or point cloud")
+        level = o3d.utility.get_verbosity_level()
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # a bad file: our one line, not its
+        try:
+            mesh = o3d.io.read_triangle_mesh(str(p))
+            pc = None if len(mesh.triangles) > 0 else o3d.io.read_point_cloud(str(p))
+        finally:
+            o3d.utility.set_verbosity_level(level)
         if len(mesh.triangles) > 0:
             mesh.compute_triangle_normals()
             n = int(min(5e6, max(1e4, 4 * mesh.get_surface_area() / cfg.map_voxel_m**2)))
             pc = mesh.sample_points_uniformly(number_of_points=n, use_triangle_normal=True)
-        else:
-            pc = o3d.io.read_point_cloud(str(p))
-            if len(pc.points) == 0:
-                raise ConfigError(f"--map {p}: no triangles and no points (expected a mesh or point cloud)")
+        elif len(pc.points) == 0:
+            raise ConfigError(f"--map {p}: no triangles and no points (expected a mesh or point cloud)")
         normals = np.asarray(pc.normals) if pc.has_normals() else None
         return cls(np.asarray(pc.points), cfg, normals, source=str(p.resolve()))
 
@@ -223,6 +235,27 @@ def refine_predictions(pmap: PointMap, reader, indices, T_pred: np.ndarray, prog
     return {k: np.asarray(v) for k, v in out.items()}
 
 
+def check_map_world_frame(map_path: str | Path, data_root: str | Path) -> None:
+    """Refuse a twin map (a mesh with simloc reconstruct's TWIN.json beside it) whose world frame is
+    not --data's: ICP would move every pose into another scene's frame. Other maps name no frame."""
+    desc = Path(map_path).with_suffix(".json")
+    if not desc.is_file():
+        return
+    try:
+        info = json.loads(desc.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ConfigError(f"--map {map_path}: cannot read its twin description {desc} ({e})") from None
+    if not isinstance(info, dict) or info.get("format") != "simloc-twin":
+        return
+    if not isinstance(info.get("world_frame"), str):
+        return
+    want = world_frame_of(data_root)
+    if info["world_frame"] != want:
+        raise ConfigError(f"--map {map_path}: a twin in world frame {info['world_frame']!r} ({desc.name}), but --data "
+                          f"{data_root} is in {want!r}; ICP needs a map of the same scene and frame (reconstruct "
+                          f"one from --data's training split)")
+
+
 def load_or_build_map(map_path: str | None, data_root: str | Path, cfg: IcpConfig, out_dir: Path | None,
                       progress: bool = False) -> PointMap:
     """--map FILE, or a point map of the training frames (saved as OUT/icp_map.ply)."""
@@ -253,17 +286,19 @@ def success_precision(t_err_m, r_err_deg, max_t_m: float = 0.05, max_r_deg: floa
 
 
 def refine_eval(method: str, map_path: str | None, root: str | Path, reader, res: dict, out_dir: Path,
-                init: str, progress: bool = False) -> tuple[list[str], list[list[str]], dict]:
+                init: str, progress: bool = False, pmap: PointMap | None = None
+                ) -> tuple[list[str], list[list[str]], dict]:
     """`fusionloc eval --refine icp`: refine every predicted pose of `res` (predict_dataset's
     output over `reader`). Returns the extra predictions.csv columns, their cells per row and
-    the metrics.json additions (refined_* errors, refine_converged, refine)."""
+    the metrics.json additions (refined_* errors, refine_converged, refine). pmap: the map of
+    `map_path`, when the caller loaded it already."""
     from fusionloc.data.poses import tq_to_pose
     from fusionloc.evaluation.metrics import rotation_error_deg, summarize_errors, translation_error
 
     if method not in REFINE_METHODS:
         raise ConfigError(f"--refine {method!r}: expected one of {', '.join(REFINE_METHODS)}")
-    cfg = IcpConfig()
-    pmap = load_or_build_map(map_path, root, cfg, out_dir, progress)
+    cfg = IcpConfig() if pmap is None else pmap.cfg
+    pmap = pmap or load_or_build_map(map_path, root, cfg, out_dir, progress)
     depth_reader = reader.subset(list(range(len(reader))))
     depth_reader.load_color = False
     T_pred = np.stack([tq_to_pose(t, q) for t, q in zip(res["t_pred"], res["q_pred"])])

@@ -61,7 +61,8 @@ def parse_labels(text: str) -> list[LabelCondition]:
         if g == "exact":
             out.append(LabelCondition("exact"))
             continue
-        m = re.fullmatch(r"drift:\s*([0-9.]+)\s*(mm|cm|m)\s*,\s*([0-9.]+)\s*deg", g)
+        num = r"([0-9]+(?:\.[0-9]*)?|\.[0-9]+)"  # 5, 5., 5.5, .5 (not '.', not '1.2.3')
+        m = re.fullmatch(rf"drift:\s*{num}\s*(mm|cm|m)\s*,\s*{num}\s*deg", g)
         if not m:
             raise ConfigError(f"--labels {g!r}: expected 'exact' or 'drift:<N>cm,<M>deg' (e.g. drift:5cm,2deg)")
         out.append(LabelCondition(g, float(m.group(1)) * _LEN[m.group(2)], float(m.group(3))))

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fusionloc.data.checks import check_output_dir
+from fusionloc.data.checks import check_output_dir, check_record
 from fusionloc.errors import FusionlocError
 from fusionloc.evaluation.evaluate import EvalConfig, evaluate
 from fusionloc.evaluation.refine import IcpConfig, load_or_build_map
@@ -45,6 +45,7 @@ from simloc.format import (
     sequence_dir_name,
     split_sequences,
 )
+from simloc.format.lock import FolderLockedError, acquire
 
 log = logging.getLogger("fusionloc.experiments.study")
 
@@ -145,18 +146,10 @@ def parse_shard(text: str | None) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
-@contextlib.contextmanager
-def _locked(path: Path):
-    """An exclusive lock on `path` (shards of one study make each dataset once)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
-        try:
-            import fcntl
-
-            fcntl.flock(f, fcntl.LOCK_EX)
-        except (ImportError, OSError):  # no flock here: shards must then not share datasets
-            pass
-        yield
+def _dataset_lock(out: Path, slug: str):
+    """Shards of one study make each condition's dataset once: one waits while another makes it
+    (the lock file goes when the last holder leaves)."""
+    return acquire(out / "datasets", "fusionloc study (making a dataset)", name=f".simloc-{slug}.lock", wait=True)
 
 
 def _cell_dir(out: Path, cond: DepthCondition, lab: LabelCondition, model: str, seed: int) -> Path:
@@ -190,17 +183,18 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     i_shard, n_shard = parse_shard(shard)
     check_output_dir(out)
     out = Path(out)
+    spec = {"data": str(src.resolve()), "models": models, "depth": conditions, "labels": [lab.label for lab in labs],
+            "reference": reference, "refine": refine, "seeds": seeds, "train": base.to_dict()}
+    check_same_study(out / "study.json", spec)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "study.json", {"data": str(src.resolve()), "models": models, "depth": conditions,
-                                           "labels": [lab.label for lab in labs], "reference": reference,
-                                           "refine": refine, "seeds": seeds, "train": base.to_dict()})
+    atomic_write_json(out / "study.json", spec)
     cells = [(c, lab, m, s) for c in conds for lab in labs for m in models for s in range(seeds)]
     mine = [cell for k, cell in enumerate(cells) if k % n_shard == i_shard - 1]
     datasets: dict = {}
     for cond, lab, model, seed in mine:
         key = (cond.slug, lab.slug)
         if key not in datasets:
-            with _locked(out / "datasets" / f".{cond.slug}.lock"):
+            with _dataset_lock(out, cond.slug):
                 ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade)
                 ds = make_label_dataset(ds, lab, out / "datasets" / f"{cond.slug}__labels_{lab.slug}", base.seed)
                 icp_map = None
@@ -211,29 +205,91 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
             datasets[key] = (ds, valid_depth_fraction(ds), icp_map)
         ds, valid, icp_map = datasets[key]
         run = _cell_dir(out, cond, lab, model, seed)
-        cfg = copy.deepcopy(base)
-        cfg.seed = base.seed + seed
-        metrics = train_and_evaluate(ds, model, cfg, run)
-        row = {"model": model, "depth": cond.label, "labels": lab.label, "seed": cfg.seed,
-               **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
-               "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
-               "frames_test": metrics.get("frames"), "run": str(run.relative_to(out)),
-               **selection_of(metrics)}
-        if refine:
-            ev = run / "eval_test_icp"
-            if (ev / "metrics.json").is_file():
-                refined = json.loads((ev / "metrics.json").read_text())
-            else:
-                refined = evaluate(EvalConfig(data=str(ds), checkpoint=str(run / "best.pt"), split="test",
-                                              out=str(ev), device=base.device, workers=base.workers,
-                                              progress=base.progress, refine=refine, map=str(icp_map)))
-            row.update({k: refined[k] for k in REFINED_KEYS})
-        atomic_write_json(run / "row.json", row)
+        with contextlib.ExitStack() as claim:  # a cell is run by one process at a time
+            try:
+                claim.enter_context(acquire(run, f"fusionloc study (cell {run.relative_to(out)})"))
+            except FolderLockedError as e:  # another process runs this cell: leave it to that one
+                log.warning("%s: skipped, %s", run.relative_to(out), str(e).split(": ", 1)[-1].split(";")[0])
+                continue
+            _run_cell(out, run, ds, model, base, seed, cond, lab, valid, refine, icp_map)
         if n_shard == 1:
             write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
     if n_shard == 1:
         write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
     return out / "results.csv"
+
+
+def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, seed: int, cond: DepthCondition,
+              lab: LabelCondition, valid: float, refine: str | None, icp_map: Path | None) -> None:
+    """Train and evaluate one (condition, labels, model, seed) cell into `run`; writes row.json."""
+    if (run / "row.json").is_file():
+        return  # finished (by this study before, or by another process while this one waited)
+    cfg = copy.deepcopy(base)
+    cfg.seed = base.seed + seed
+    metrics = train_and_evaluate(ds, model, cfg, run)
+    row = {"model": model, "depth": cond.label, "labels": lab.label, "seed": cfg.seed,
+           **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
+           "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
+           "frames_test": metrics.get("frames"), "run": str(run.relative_to(out)),
+           **selection_of(metrics)}
+    if refine:
+        ev = run / "eval_test_icp"
+        if (ev / "metrics.json").is_file():
+            refined = json.loads((ev / "metrics.json").read_text())
+        else:
+            refined = evaluate(EvalConfig(data=str(ds), checkpoint=str(run / "best.pt"), split="test",
+                                          out=str(ev), device=base.device, workers=base.workers,
+                                          progress=base.progress, refine=refine, map=str(icp_map)))
+        row.update({k: refined[k] for k in REFINED_KEYS})
+    atomic_write_json(run / "row.json", row)
+
+
+STUDY_FIELDS = {"models": list, "depth": list, "seeds": int}
+STUDY_OPTIONAL = {"data": str, "labels": list, "reference": (str, type(None)), "refine": (str, type(None)),
+                  "train": dict}
+
+
+# study.json fields that make two runs into one folder one study (the rest may differ between shards)
+SAME_STUDY = ("data", "models", "depth", "labels", "refine", "seeds")
+TRAIN_FREE = ("progress", "workers", "device", "out", "resume", "force", "data", "model")
+
+
+def check_same_study(path: Path, spec: dict) -> None:
+    """Refuse to write a study into a folder that holds another one (other data, models, conditions,
+    labels, seeds or training options): its cells and study.json would be mixed."""
+    if not path.is_file():
+        return
+    old = read_study_json(path)
+    diff = [k for k in SAME_STUDY if old.get(k) != spec.get(k)]
+    ot, nt = old.get("train") or {}, spec.get("train") or {}
+    if ot and nt:
+        diff += [f"train.{k}" for k in sorted(set(ot) | set(nt)) if k not in TRAIN_FREE and ot.get(k) != nt.get(k)]
+    if diff:
+        shown = ", ".join(f"{k}: {_get(old, k)!r:.40} -> {_get(spec, k)!r:.40}" for k in diff[:3])
+        raise StudyError(f"--out {path.parent} holds another study ({shown}{', ...' if len(diff) > 3 else ''}); "
+                         f"a study folder holds one study (its shards give the same options): choose another --out")
+
+
+def _get(d: dict, key: str):
+    for part in key.split("."):
+        d = d.get(part) if isinstance(d, dict) else None
+    return d
+
+
+def read_study_json(path: Path) -> dict:
+    """study.json, shape-checked: its models, depth conditions and labels lists of names, seeds >= 1."""
+    try:
+        st = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise StudyError(f"{path}: cannot read the study description ({e})") from None
+    check_record(st, str(path), STUDY_FIELDS, STUDY_OPTIONAL, what="a study description (as fusionloc study writes)")
+    for key in ("models", "depth", "labels"):
+        v = st.get(key, ["exact"])
+        if not v or not all(isinstance(x, str) and x for x in v):
+            raise StudyError(f"{path}: field {key!r} must be a non-empty list of names, got {v!r:.60}")
+    if st["seeds"] < 1:
+        raise StudyError(f"{path}: field 'seeds' must be at least 1, got {st['seeds']}")
+    return st
 
 
 def collect_study(out: str | Path, reference: str | None = None) -> Path:
@@ -243,7 +299,7 @@ def collect_study(out: str | Path, reference: str | None = None) -> Path:
     spec = out / "study.json"
     if not spec.is_file():
         raise StudyError(f"--collect {out}: no study.json (not a study folder)")
-    st = json.loads(spec.read_text())
+    st = read_study_json(spec)
     rows = collect_rows(out)
     if not rows:
         raise StudyError(f"--collect {out}: no finished cell (runs/**/row.json) yet")

@@ -32,13 +32,26 @@ def existing_run_files(out: Path) -> list[str]:
     return [name for name in RUN_FILES if (out / name).exists()]
 
 
+# what a run writes before its first checkpoint (a run holding only these never saved a model)
+BEFORE_CHECKPOINT = {"config.json", "metrics.csv", "tensorboard"}
+
+
+def unstarted(out: Path) -> bool:
+    """Whether `out` holds run files but only those written before the first checkpoint (a run
+    stopped by a full disk or an error in its first epoch): it is started again, not refused."""
+    found = set(existing_run_files(out))
+    return bool(found) and found <= BEFORE_CHECKPOINT
+
+
 def run_folder_problem(out: Path, resume: bool, force: bool) -> str | None:
     """Why training into `out` must not start (None when it may): `out` is a file; it holds a
     run (any of RUN_FILES) and neither resume nor force is given; or resume is asked for
-    without a last.pt."""
+    without a last.pt. A run that wrote no checkpoint (`unstarted`) may always start again."""
     if out.exists() and not out.is_dir():
         return f"--out {out}: exists and is not a folder"
     found = existing_run_files(out)
+    if found and unstarted(out):  # no checkpoint yet: nothing to continue, nothing to lose
+        return None
     if resume:
         if not (out / "last.pt").is_file():
             return (f"--resume: {out / 'last.pt'}: checkpoint not found"

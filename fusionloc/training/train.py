@@ -40,10 +40,16 @@ from fusionloc.models.checkpoint import load_checkpoint, model_from_checkpoint, 
 from fusionloc.models.losses import MapNetLoss
 from fusionloc.models.networks import weights_used
 from fusionloc.training import distributed
-from fusionloc.training.runlog import MetricsLog, remove_run_files, run_folder_problem, tensorboard_writer
+from fusionloc.training.runlog import (
+    MetricsLog,
+    remove_run_files,
+    run_folder_problem,
+    tensorboard_writer,
+    unstarted,
+)
 from fusionloc.training.splits import validation_split
 from simloc.errors import SimlocError
-from simloc.format import atomic_write_json
+from simloc.format import atomic_write_json, world_frame_of
 
 log = logging.getLogger("fusionloc.training.train")
 
@@ -132,6 +138,7 @@ class Trainer:
         self.start_epoch = 0
         self.resume_ckpt: dict | None = None
         self.init_ckpt: dict | None = None
+        self.restart = False
 
     # ---- build -------------------------------------------------------------------------
     def build(self) -> Trainer:
@@ -153,6 +160,11 @@ class Trainer:
         problem = run_folder_problem(self.out, self.cfg.resume, self.cfg.force)
         if problem:
             raise ConfigError(problem)
+        self.restart = unstarted(self.out)  # a run that stopped before its first checkpoint
+        if self.restart and self.cfg.resume:
+            log.warning("--resume: %s holds no checkpoint (the run stopped before its first epoch ended); "
+                        "training starts from the beginning", self.out)
+            self.cfg.resume = False
 
     def _read_checkpoints(self) -> None:
         cfg = self.cfg
@@ -178,6 +190,7 @@ class Trainer:
         else:
             val_reader = reader.subset(va)
         self.reader = reader.subset(tr)
+        self.world_frame = world_frame_of(cfg.data)  # recorded in the checkpoints (eval compares)
         self.val_frames = len(val_reader)
         ck = self.resume_ckpt
         self.norm = (PoseNormalization.from_dict(ck["normalization"]) if ck
@@ -266,10 +279,11 @@ class Trainer:
             pin_memory=self.device.type == "cuda")
 
     def _write_config(self) -> None:
-        if self.cfg.force and not self.cfg.resume and self.main:
+        if (self.cfg.force or self.restart) and not self.cfg.resume and self.main:
             removed = remove_run_files(self.out)
             if removed:
-                log.warning("--force: removed %s from %s", ", ".join(removed), self.out)
+                log.warning("%s: removed %s from %s", "--force" if self.cfg.force else "no checkpoint yet",
+                            ", ".join(removed), self.out)
         if self.main:
             self.out.mkdir(parents=True, exist_ok=True)
             atomic_write_json(self.out / "config.json", {
@@ -362,7 +376,7 @@ class Trainer:
             "scheduler": self.sched.state_dict(), "scaler": self.scaler.state_dict(),
             "epoch": epoch, "metrics": metrics, "best": self.best,
             "train_config": cfg.to_dict(), "seed": cfg.seed, "validation": self.split_info,
-            "pretrained_used": self.weights, **self._extra_record(),
+            "pretrained_used": self.weights, "world_frame": self.world_frame, **self._extra_record(),
         }
 
     def save(self, epoch: int, row: dict, metrics: dict, improved: bool) -> None:

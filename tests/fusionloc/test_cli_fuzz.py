@@ -78,6 +78,21 @@ def base(tmp_path_factory):
     (root / "simds").mkdir()
     (root / "simds" / "manifest.json").write_text(json.dumps({"complete": True}))
     (root / "afile").write_text("I am a file\n")
+    # issue 23: maps, study folders and a second dataset
+    (root / "maps" / "adir").mkdir(parents=True)
+    (root / "maps" / "garbage.ply").write_text("not a mesh\n")
+    (root / "maps" / "other.ply").write_text("ply\n")  # refused by its TWIN.json before it is read
+    (root / "maps" / "other.json").write_text(json.dumps({"format": "simloc-twin", "mesh": "other.ply",
+                                                          "world_frame": "scene:elsewhere@0123",
+                                                          "source": {"data": "elsewhere"}}))
+    for name, text in {"truncated": '{"depth": 5', "typed": json.dumps({"models": ["posenet"], "depth": 7, "seeds": 1}),
+                       "seeds0": json.dumps({"models": ["posenet"], "depth": ["ideal"], "seeds": 0})}.items():
+        (root / "studies" / name).mkdir(parents=True)
+        (root / "studies" / name / "study.json").write_text(text)
+    (root / "studies" / "mixed").mkdir()  # a shard of a study of two other conditions ran here
+    (root / "studies" / "mixed" / "study.json").write_text(json.dumps(
+        {"data": str((root / "simds").resolve()), "models": ["posenet"], "depth": ["ideal", "blur11"],
+         "labels": ["exact"], "reference": "ideal", "refine": None, "seeds": 1}))
     return {"root": root, "scene": scene, "ck": ck, "bigc": bigc}
 
 
@@ -162,6 +177,43 @@ CASES = [
     ("train-model", ["train", "--data", S, "--model", "atloc", "--out", f"{R}/tr", *TINY], "unknown model 'atloc'"),
     ("train-init-other-model", ["train", "--data", S, "--model", "pointnet_pose", "--init", C,
                                 "--out", f"{R}/tr", *TINY], "best.pt: checkpoint is of model 'fusionloc'"),
+    # issue 23: labels and study.json
+    ("study-labels-dots", ["study", "--data", f"{R}/simds", "--models", "posenet", "--depth", "ideal",
+                           "--labels", "drift:1.2.3cm,2deg", "--out", f"{R}/st", *TINY],
+     "--labels 'drift:1.2.3cm,2deg'"),
+    ("study-labels-dot", ["study", "--data", f"{R}/simds", "--models", "posenet", "--depth", "ideal",
+                          "--labels", "drift:.cm,2deg", "--out", f"{R}/st", *TINY], "--labels 'drift:.cm,2deg'"),
+    ("study-collect-truncated", ["study", "--collect", f"{R}/studies/truncated"],
+     "truncated/study.json: cannot read the study description"),
+    ("study-collect-typed", ["study", "--collect", f"{R}/studies/typed"], "typed/study.json: field 'depth' must be"),
+    ("study-collect-seeds0", ["study", "--collect", f"{R}/studies/seeds0"], "field 'seeds' must be at least 1"),
+    ("study-mixed-shards", ["study", "--data", f"{R}/simds", "--models", "posenet", "--depth", "ideal,stereo",
+                            "--shard", "2/2", "--out", f"{R}/studies/mixed", *TINY],
+     "holds another study (depth: ['ideal', 'blur11'] -> ['ideal', 'stereo'])"),
+    # issue 23: maps of --refine
+    ("eval-map-other-frame", ["eval", "--data", S, "--checkpoint", C, "--refine", "icp", "--map", f"{R}/maps/other.ply",
+                              "--out", f"{R}/ev"], "a twin in world frame 'scene:elsewhere@0123'"),
+    ("eval-map-missing", ["eval", "--data", S, "--checkpoint", C, "--refine", "icp", "--map", f"{R}/maps/nope.ply",
+                          "--out", f"{R}/ev"], "nope.ply: file not found"),
+    ("eval-map-garbage", ["eval", "--data", S, "--checkpoint", C, "--refine", "icp", "--map",
+                          f"{R}/maps/garbage.ply", "--out", f"{R}/ev"], "garbage.ply: not a PLY file"),
+    ("eval-map-folder", ["eval", "--data", S, "--checkpoint", C, "--refine", "icp", "--map", f"{R}/maps/adir",
+                         "--out", f"{R}/ev"], "adir: is a folder"),
+    ("eval-map-no-refine", ["eval", "--data", S, "--checkpoint", C, "--map", f"{R}/maps/other.ply", "--out",
+                            f"{R}/ev"], "only used with --refine icp"),
+    ("predict-map-no-refine", ["predict", "--checkpoint", C, "--depth", f"{S}/seq-01/frame-000000.depth.png",
+                               "--map", f"{R}/maps/other.ply"], "only used with --refine icp"),
+    # issue 23: extra training data
+    ("train-extra-is-data", ["train", "--data", S, "--extra-train", S, "--model", "pointnet_pose", "--out",
+                             f"{R}/tr", *TINY], "the same folder as --data"),
+    ("train-extra-twice", ["train", "--data", S, "--extra-train", "{bigc}", "--extra-train", "{bigc}/.", "--model",
+                           "pointnet_pose", "--out", f"{R}/tr", *TINY], "the same folder as --extra-train"),
+    ("train-ratio-alone", ["train", "--data", S, "--extra-ratio", "0.5", "--model", "pointnet_pose", "--out",
+                           f"{R}/tr", *TINY], "--extra-ratio needs --extra-train"),
+    ("train-ratio-range", ["train", "--data", S, "--extra-train", "{bigc}", "--extra-ratio", "1.5", "--model",
+                           "pointnet_pose", "--out", f"{R}/tr", *TINY], "argument --extra-ratio"),
+    ("train-ratio-batch", ["train", "--data", S, "--extra-train", "{bigc}", "--extra-ratio", "0.9", "--model",
+                           "pointnet_pose", "--out", f"{R}/tr", *TINY], "leaves no real frame in some batches"),
     ("no-command", [], "COMMAND"),
     ("unknown-command", ["fly"], "fly"),
 ]
@@ -188,6 +240,30 @@ def test_bad_input_is_one_clear_line(base, argv, expect, capsys):
     assert len(lines) == 1, err
     assert _fill([expect], base)[0] in lines[0], err
     assert _snapshot(base["root"]) == before, "the working folder changed"
+
+
+def test_a_run_stopped_before_its_first_checkpoint_starts_again(base, tmp_path, monkeypatch, capsys):
+    """A full disk at the first checkpoint leaves config.json (issue 23, item 16): the same command
+    and --resume both start the run again, without --force."""
+    run = tmp_path / "tr"
+    argv = ["train", "--data", str(base["scene"]), "--model", "pointnet_pose", "--epochs", "1", "--out", str(run),
+            *TINY]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with monkeypatch.context() as m:
+            m.setattr("fusionloc.training.train.save_checkpoint", _full)
+            assert main(argv) == 2
+        assert (run / "config.json").is_file() and not (run / "last.pt").exists()
+        capsys.readouterr()
+        assert main([*argv, "--resume"]) == 0
+        assert "holds no checkpoint" in capsys.readouterr().err
+        assert (run / "last.pt").is_file()
+        rows = (run / "metrics.csv").read_text().splitlines()
+        assert len(rows) == 2, rows  # one header, one epoch: nothing of the failed run kept
+        (run / "last.pt").unlink()
+        (run / "best.pt").unlink()
+        (run / "best.json").unlink()
+        assert main(argv) == 0  # and without --resume
 
 
 def _full(*args, **kwargs):
