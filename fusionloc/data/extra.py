@@ -15,6 +15,7 @@ into every batch in a given share.
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,8 @@ from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError
 from simloc.format import manifest_or_none, world_frame_of
+
+log = logging.getLogger("fusionloc.data.extra")
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,9 @@ def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
             raise ConfigError(f"--extra-train {e}: {named} world frame {got!r}, but --data {data} is in {want!r}; "
                               f"extra frames must share the training data's world frame (render them from a twin "
                               f"of --data: simloc reconstruct --data {data}, then simloc render --scene TWIN.ply)")
+        if (manifest_or_none(e) or {}).get("foreign_trajectory"):
+            log.warning("--extra-train %s: rendered with --foreign-trajectory (poses of another world frame taken "
+                        "as the twin's); its labels are only as right as that assumption", e)
         out.append(got)
     return out
 

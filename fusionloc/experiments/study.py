@@ -185,6 +185,7 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     out = Path(out)
     spec = {"data": str(src.resolve()), "models": models, "depth": conditions, "labels": [lab.label for lab in labs],
             "reference": reference, "refine": refine, "seeds": seeds, "train": base.to_dict()}
+    spec = json.loads(json.dumps(spec))  # as stored (tuples as lists), to compare with a study.json
     check_same_study(out / "study.json", spec)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "study.json", spec)
@@ -221,9 +222,8 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
 
 def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, seed: int, cond: DepthCondition,
               lab: LabelCondition, valid: float, refine: str | None, icp_map: Path | None) -> None:
-    """Train and evaluate one (condition, labels, model, seed) cell into `run`; writes row.json."""
-    if (run / "row.json").is_file():
-        return  # finished (by this study before, or by another process while this one waited)
+    """Train and evaluate one (condition, labels, model, seed) cell into `run` (a finished one is
+    skipped by train_and_evaluate); writes row.json."""
     cfg = copy.deepcopy(base)
     cfg.seed = base.seed + seed
     metrics = train_and_evaluate(ds, model, cfg, run)

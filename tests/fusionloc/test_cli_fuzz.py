@@ -242,6 +242,21 @@ def test_bad_input_is_one_clear_line(base, argv, expect, capsys):
     assert _snapshot(base["root"]) == before, "the working folder changed"
 
 
+def test_a_checkpoint_of_another_world_frame_is_said_and_recorded(base, tmp_path, capsys):
+    """A model trained in another scene's world frame, evaluated on --data (issue 23, item 11)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ck = tiny_checkpoint(tmp_path / "other.pt", base["scene"], world_frame="scene:elsewhere@0")
+        capsys.readouterr()
+        assert main(["eval", "--data", str(base["scene"]), "--checkpoint", str(ck), "--out", str(tmp_path / "ev"),
+                     "--workers", "0", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "was trained in world frame 'scene:elsewhere@0'" in err and "another scene or world frame" in err
+    m = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert m["world_frame_mismatch"] is True and m["train_world_frame"] == "scene:elsewhere@0"
+    assert m["data_world_frame"] == f"folder:{base['scene'].resolve().name}"
+
+
 def test_a_run_stopped_before_its_first_checkpoint_starts_again(base, tmp_path, monkeypatch, capsys):
     """A full disk at the first checkpoint leaves config.json (issue 23, item 16): the same command
     and --resume both start the run again, without --force."""

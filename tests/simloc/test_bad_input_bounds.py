@@ -105,3 +105,27 @@ def test_jitter_says_how_many_poses_it_could_not_move(tmp_path, capsys):
     assert rec["of"] == 6 and 0 < rec["frames"] < 6, rec
     err = capsys.readouterr().err
     assert f"{rec['frames']} of 6 poses could not be moved" in err
+
+
+def test_a_twin_told_to_replay_foreign_poses_says_so_and_records_it(tmp_path, capsys):
+    """--foreign-trajectory lets a twin replay poses of a dataset of another world frame (item 7)."""
+    box = trimesh.creation.box((3.0, 3.0, 2.5))
+    box.invert()
+    mesh = tmp_path / "twin.ply"
+    mesh.write_bytes(mesh_to_ply_bytes(box.vertices, box.faces, np.full((len(box.vertices), 3), 0.5)))
+    mesh.with_suffix(".json").write_text(json.dumps({"format": "simloc-twin", "mesh": "twin.ply",
+                                                     "world_frame": "scene:room@1", "source": {"data": "room"}}))
+    other = tmp_path / "chess"
+    (other / "seq-01").mkdir(parents=True)
+    (other / "manifest.json").write_text(json.dumps({"scene": "sim-chess", "scene_digest": "2"}))
+    for i in range(2):
+        np.savetxt(other / "seq-01" / f"frame-{i:06d}.pose.txt", _pose((0.01 * i, 0, 0)))
+    argv = ["render", "--scene", str(mesh), "--trajectory", str(other), "--width", "32", "--height", "24",
+            "--sensor", "ideal", "--workers", "1", "--no-progress", "--out", str(tmp_path / "out")]
+    assert main(argv) == 2  # refused without the flag
+    assert "a twin replays poses of its own world frame" in capsys.readouterr().err
+    assert main([*argv, "--foreign-trajectory"]) == 0
+    assert "are taken as poses in the twin's world frame 'scene:room@1'" in capsys.readouterr().err
+    m = json.loads((tmp_path / "out" / "manifest.json").read_text())
+    assert m["foreign_trajectory"] is True and m["world_frame"] == "scene:room@1"
+    assert m["trajectory_world_frames"] == {str(other): "scene:sim-chess@2"}
