@@ -361,10 +361,11 @@ def cmd_study(a) -> int:
 
     parse_labels(a.labels)  # before the folder is locked (and perhaps created)
     shard = study_module.parse_shard(a.shard) if a.shard else None
-    # shards of one study (a job array) share its folder, each shard runs once; anything else writes it alone
-    with acquire(a.out, "fusionloc study --out", shared=shard is not None), \
-            (acquire(a.out, f"fusionloc study --shard {shard[0]}/{shard[1]}",
-                     name=f".simloc.shard-{shard[0]}-of-{shard[1]}.lock") if shard else contextlib.nullcontext()):
+    # shards of one study (a job array) share its folder, each shard runs once (its own lock, taken first so
+    # that a second copy is refused before it names itself in the shared lock); anything else writes it alone
+    with (acquire(a.out, f"fusionloc study --shard {shard[0]}/{shard[1]}",
+                  name=f".simloc.shard-{shard[0]}-of-{shard[1]}.lock") if shard else contextlib.nullcontext()), \
+            acquire(a.out, "fusionloc study --out", shared=shard is not None):
         path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
                                       workers_degrade=a.degrade_workers, labels=a.labels,
                                       reference=a.reference or "ideal", refine=a.refine, shard=a.shard)
