@@ -15,6 +15,7 @@ into every batch in a given share.
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +28,8 @@ from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError
 from simloc.format import manifest_or_none, world_frame_of
+
+log = logging.getLogger("fusionloc.data.extra")
 
 
 @dataclass(frozen=True)
@@ -42,8 +45,30 @@ class ExtraSource:
         return {"path": self.path, "frames": self.frames, "world_frame": self.world_frame, "twin": self.twin}
 
 
+def check_distinct(data: str | Path, extras: list[str | Path]) -> None:
+    """No --extra-train folder is --data itself or given twice: its frames would count twice, and
+    --data's held-out validation frames would enter training through it."""
+    seen = {Path(data).resolve(): f"--data {data}"}
+    for e in extras:
+        key = Path(e).resolve()
+        if key in seen:
+            raise ConfigError(f"--extra-train {e}: the same folder as {seen[key]}; its frames would be counted twice"
+                              + (" and the validation frames held out of --data would enter training"
+                                 if seen[key].startswith("--data") else "") + "; give each dataset once")
+        seen[key] = f"--extra-train {e}"
+
+
+def check_ratio_for_batch(ratio: float, batch_size: int) -> None:
+    """--extra-ratio leaves at least one real frame in every batch of `batch_size`."""
+    check_ratio(ratio)
+    if ratio > 0 and math.ceil(ratio * batch_size - 1e-9) >= batch_size:
+        raise ConfigError(f"--extra-ratio {ratio} leaves no real frame in some batches of --batch-size {batch_size} "
+                          f"(expected at most {(batch_size - 1) / batch_size:g})")
+
+
 def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
     """World frames of the extra datasets, checked to be the one of `data`; raises ConfigError."""
+    check_distinct(data, extras)
     want = world_frame_of(data)
     out = []
     for e in extras:
@@ -55,6 +80,9 @@ def check_world_frames(data: str | Path, extras: list[str | Path]) -> list[str]:
             raise ConfigError(f"--extra-train {e}: {named} world frame {got!r}, but --data {data} is in {want!r}; "
                               f"extra frames must share the training data's world frame (render them from a twin "
                               f"of --data: simloc reconstruct --data {data}, then simloc render --scene TWIN.ply)")
+        if (manifest_or_none(e) or {}).get("foreign_trajectory"):
+            log.warning("--extra-train %s: rendered with --foreign-trajectory (poses of another world frame taken "
+                        "as the twin's); its labels are only as right as that assumption", e)
         out.append(got)
     return out
 
