@@ -9,9 +9,10 @@ a plot in results.png (fusionloc.experiments.study_results). Finished cells are 
 killed study is run again; `--shard I/N` runs every N-th cell (a Slurm job array) and
 `--collect OUT` writes the tables from the finished cells.
 
-Conditions: `NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near]`, e.g. `ideal`,
-`kinect_v1@2`, `kinect_v1@1:shadows=off`, `blur11`, `stereo`; a dose axis
-`kinect_v1@0,0.5,1,2,4,8`. Labels (`--labels exact,drift:5cm,2deg`): training poses exact or
+Conditions: `NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near][:profile=PATH]`, e.g. `ideal`,
+`kinect_v1@2`, `kinect_v1@1:shadows=off`, `kinect_v1:profile=redkitchen.json` (a sensor profile from
+`simloc calibrate --recording`, also written `kinect_v1@profile=redkitchen.json`), `blur11`, `stereo`;
+a dose axis `kinect_v1@0,0.5,1,2,4,8`. Labels (`--labels exact,drift:5cm,2deg`): training poses exact or
 drifting smoothly (fusionloc.experiments.labels); the test poses are always exact.
 `--refine icp` adds the errors after ICP against a map of each condition's training frames.
 """
@@ -59,6 +60,7 @@ class DepthCondition:
     noise_scale: float | None = None
     off: list = field(default_factory=list)
     near_mode: bool = False
+    profile: str | None = None  # a sensor profile (simloc calibrate --recording), 'kinect_v1:profile=PATH'
 
     @property
     def slug(self) -> str:
@@ -78,7 +80,16 @@ def parse_condition(text: str) -> DepthCondition:
     if name not in sensor_names():
         raise StudyError(f"depth condition {text!r}: unknown sensor {name!r}; known: {', '.join(sensor_names())}")
     cond = DepthCondition(label=text, sensor=name, noise_scale=params.get("noise_scale"),
-                          off=list(params.get("off", [])), near_mode=bool(params.get("near_mode")))
+                          off=list(params.get("off", [])), near_mode=bool(params.get("near_mode")),
+                          profile=params.get("profile"))
+    if cond.profile is not None:  # a missing or malformed profile fails here, before any dataset is made
+        from simloc.errors import SimlocError
+        from simloc.sensors.profile import read_profile
+
+        try:
+            read_profile(cond.profile, name)
+        except SimlocError as e:
+            raise StudyError(f"depth condition {text!r}: {e}") from None
     if cond.noise_scale is not None and cond.noise_scale < 0:
         raise StudyError(f"depth condition {text!r}: noise scale must be >= 0")
     if name == "stereo" and (cond.noise_scale is not None or cond.off or cond.near_mode):
@@ -124,6 +135,8 @@ def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: 
             cmd += ["--off", *cond.off]
         if cond.near_mode:
             cmd.append("--near-mode")
+        if cond.profile is not None:
+            cmd += ["--sensor-profile", cond.profile]
     _run(cmd)
     return out
 

@@ -32,11 +32,15 @@ def add_arguments(p) -> None:
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE",
                    help="any other sensor parameter (repeatable, JSON values), e.g. "
                         "--sensor-param edge_jump_px=2 --sensor-param max_depth=3.5")
+    p.add_argument("--sensor-profile", default=None, metavar="PROFILE.json",
+                   help="sensor parameters fitted to a real sensor (simloc calibrate --recording --out); "
+                        "the options above override them")
     p.add_argument("--workers", type=integer(1, 256), default=2, help="worker processes")
 
 
 def run(args) -> int:
     from simloc.dataset.degrade import degrade_dataset
+    from simloc.sensors.profile import profile_params
     from simloc.sensors.spec import parse_sensor_params
 
     params = parse_sensor_params(args.sensor_param)
@@ -47,6 +51,7 @@ def run(args) -> int:
         params["off"] = list(dict.fromkeys(args.off))
     if args.near_mode:
         params["near_mode"] = True
+    params = profile_params(args.sensor_profile, args.sensor, params)
     t0 = time.perf_counter()
     m = degrade_dataset(Path(args.src), Path(args.dst), args.sensor, params, workers=args.workers)
     n = sum(int(v) for v in m["frames_per_sequence"].values())

@@ -8,6 +8,7 @@ from simloc.errors import SimlocError
 from simloc.render.job import MAX_FRAMES, RIGS, RenderConfig, render_dataset
 from simloc.render.sim7 import SIM7_NAME, render_sim7
 from simloc.sensors import sensor_names
+from simloc.sensors.profile import profile_params
 from simloc.sensors.spec import parse_sensor_params
 
 NAME = "render"
@@ -38,6 +39,9 @@ def add_arguments(p):
     p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
                    help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
+    p.add_argument("--sensor-profile", default=None, metavar="PROFILE.json",
+                   help="sensor parameters fitted to a real sensor (simloc calibrate --recording --out); "
+                        "--sensor-param values override them")
     p.add_argument("--seed", type=SEED, default=0, help="seed of trajectories and sensor noise")
     p.add_argument("--sequences", type=integer(2, 1000), default=None,
                    help="number of sequences in all (default: the scene's)")
@@ -81,7 +85,7 @@ def run(args) -> int:
         raise SimlocError("--resume and --force exclude each other")
     if args.trajectory_align and not args.trajectory:
         raise SimlocError("--trajectory-align needs --trajectory")
-    params = parse_sensor_params(args.sensor_param)
+    params = profile_params(args.sensor_profile, args.sensor, parse_sensor_params(args.sensor_param))
     check_sensor_params(args.sensor, params)
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,

@@ -72,6 +72,8 @@ DEPTH_EFFECTS = (
     "range",
     "materials",
     "right_columns",
+    "distortion",
+    "dropout",
 )
 
 # Random stream ids (frame_rng's `stream`) used by simloc for this sensor.
@@ -98,6 +100,15 @@ class KinectV1Params:
     edge_ragged_prob: float = 0.5  # chance that a pixel next to an edge hole is also lost
     grazing_max_deg: float = 82.0
     right_columns: int = 8
+    # Calibrated terms (`simloc calibrate --recording`, a sensor profile). Their defaults switch them
+    # off, and the output is then the same bytes as without them.
+    noise_gain_depths: tuple[float, ...] = ()  # metres, ascending
+    noise_gain: tuple[float, ...] = ()  # factor on the disparity noise sd there (linear between, flat beyond)
+    distortion_sd: float = 0.0  # 1/m: sd of a smooth inverse-depth distortion (depth error ~ sd z^2)
+    distortion_length_px: float = 40.0  # its correlation length: correlation exp(-(lag / L)^2)
+    dropout_depths: tuple[float, ...] = ()  # metres, ascending
+    dropout_rate: tuple[float, ...] = ()  # chance of a hole there (linear between), in blobs
+    dropout_cell_px: int = 8  # size of the dropout blobs (correlation of the field), px
 
     def __post_init__(self):
         object.__setattr__(self, "off", tuple(self.off))
@@ -109,6 +120,7 @@ class KinectV1Params:
             raise ParameterError(f"kinect_v1: noise_cell_px must be >= 1, got {self.noise_cell_px}")
         if self.subpixel < 1 or self.baseline_m <= 0 or self.ir_focal_px <= 0:
             raise ParameterError("kinect_v1: subpixel, baseline_m and ir_focal_px must be positive")
+        _check_calibrated(self)
         lo, hi = self.depth_range()
         if not 0 <= lo < hi:
             raise ParameterError(f"kinect_v1: need 0 <= min_depth < max_depth, got {lo}, {hi}")
@@ -124,6 +136,31 @@ class KinectV1Params:
     def quantisation_step_m(self, z_m):
         """Depth step of one disparity level at depth z: z^2 / (subpixel f b) metres."""
         return np.asarray(z_m, dtype=np.float64) ** 2 / (self.subpixel * self.ir_focal_px * self.baseline_m)
+
+
+def _check_calibrated(p: KinectV1Params) -> None:
+    for name in ("noise_gain_depths", "noise_gain", "dropout_depths", "dropout_rate"):
+        v = getattr(p, name)
+        try:
+            object.__setattr__(p, name, tuple(float(x) for x in v))
+        except (TypeError, ValueError):
+            raise ParameterError(f"kinect_v1: {name} must be a list of numbers, got {v!r}") from None
+    for knots, values, lo, hi in (("noise_gain_depths", "noise_gain", 0.0, np.inf),
+                                  ("dropout_depths", "dropout_rate", 0.0, 1.0)):
+        z, g = getattr(p, knots), getattr(p, values)
+        if len(z) != len(g):
+            raise ParameterError(f"kinect_v1: {knots} and {values} must have the same length, "
+                                 f"got {len(z)} and {len(g)}")
+        if any(b <= a for a, b in zip(z, z[1:])) or any(not np.isfinite(x) for x in z + g):
+            raise ParameterError(f"kinect_v1: {knots} must be finite and ascending, got {list(z)}")
+        if any(not lo <= x <= hi for x in g):
+            raise ParameterError(f"kinect_v1: {values} must lie in [{lo:g}, {hi:g}], got {list(g)}")
+    if not (np.isfinite(p.distortion_sd) and p.distortion_sd >= 0):
+        raise ParameterError(f"kinect_v1: distortion_sd must be >= 0, got {p.distortion_sd}")
+    if not (np.isfinite(p.distortion_length_px) and p.distortion_length_px >= 1):
+        raise ParameterError(f"kinect_v1: distortion_length_px must be >= 1, got {p.distortion_length_px}")
+    if p.dropout_cell_px < 1:
+        raise ParameterError(f"kinect_v1: dropout_cell_px must be >= 1, got {p.dropout_cell_px}")
 
 
 def nguyen_axial_sigma(z_m, theta_rad=0.0):
@@ -277,7 +314,8 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
     lateral = p.on("lateral") and s > 0 and p.lateral_sigma_px > 0
     noise = p.on("noise") and s > 0
     quant = p.on("quantisation")
-    if not (lateral or noise or quant or p.on("shadows") or p.on("window") or p.on("edges")):
+    distort = p.distortion_sd > 0 and s > 0 and p.on("distortion")
+    if not (lateral or noise or quant or distort or p.on("shadows") or p.on("window") or p.on("edges")):
         out = z  # only masks remain
         invalid = z <= 0
         cos_t = incidence_cos(z, K) if p.on("grazing") else None
@@ -338,13 +376,19 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
             if quant:  # quantisation supplies step^2 / 12 of the measured variance
                 q = z2 * f32(step_inv)
                 sig_z = np.sqrt(np.maximum(sig_z * sig_z - q * q / f32(12.0), f32(0.0)))
+            if p.noise_gain:
+                sig_z *= np.interp(zz, p.noise_gain_depths, p.noise_gain).astype(np.float32)
             inv += correlated_normal((h, w), c, rng, f32(s) * sig_z / z2)
+        if distort:
+            inv += f32(s) * distortion_field((h, w), p, rng)
         if quant:
             inv = np.rint(inv * f32(1.0 / step_inv)) * f32(step_inv)
         valid = inv > 0
         invalid |= ~valid
         out = np.divide(f32(1.0), inv, out=np.zeros_like(inv), where=valid)
 
+    if p.dropout_rate and max(p.dropout_rate) > 0 and s > 0 and p.on("dropout"):
+        invalid |= dropout_mask(out, p, rng)
     if p.on("grazing"):
         invalid |= cos_t < f32(np.cos(np.radians(p.grazing_max_deg)))
     if p.on("range"):
@@ -355,6 +399,43 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
     if p.on("right_columns") and p.right_columns > 0:
         invalid[:, max(0, w - p.right_columns):] = True
     return np.where(invalid, f32(0.0), out).astype(np.float32, copy=False)
+
+
+def distortion_field(shape: tuple[int, int], params: KinectV1Params, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) float32 smooth inverse-depth distortion (1/m), sd `distortion_sd`, correlation
+    exp(-(lag / distortion_length_px)^2): the low-frequency, spatially correlated error of Kinect v1
+    depth (Smisek et al. 2011, Herrera et al. 2012, Teichman et al. 2013), drawn per frame.
+
+    White noise on a grid of step L/4 is blurred by a Gaussian of sigma L/2 (blurred white noise
+    has correlation exp(-lag^2 / (4 sigma^2)) = exp(-(lag/L)^2)), scaled to the sd and upsampled
+    bilinearly."""
+    h, w = shape
+    L = float(params.distortion_length_px)
+    step = max(1, int(L // 4))
+    sigma = L / 2.0 / step  # on the coarse grid
+    pad = int(np.ceil(3 * sigma)) + 1
+    ch, cw = -(-h // step) + 1, -(-w // step) + 1
+    white = byte_normal((ch + 2 * pad, cw + 2 * pad), rng)
+    k = cv2.getGaussianKernel(2 * pad + 1, sigma).astype(np.float32)
+    field = cv2.sepFilter2D(white, -1, k, k, borderType=cv2.BORDER_REFLECT)[pad:-pad, pad:-pad]
+    field *= np.float32(params.distortion_sd / float(np.sum(k * k)))  # sum(k^2)^2 is the variance left
+    if step == 1:
+        return field[:h, :w]
+    big = cv2.resize(field, ((cw - 1) * step + 1, (ch - 1) * step + 1), interpolation=cv2.INTER_LINEAR)
+    return big[:h, :w]
+
+
+def dropout_mask(depth_m: np.ndarray, params: KinectV1Params, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) bool: holes in blobs of about `dropout_cell_px`, each pixel lost with the chance
+    `dropout_rate` interpolated at its depth (weak IR return at range and on dark surfaces).
+    A correlated Gaussian field below the normal quantile of that chance."""
+    from scipy.special import ndtri
+
+    h, w = depth_m.shape
+    pz = np.interp(depth_m, params.dropout_depths, params.dropout_rate).astype(np.float32)
+    thr = ndtri(np.clip(pz, 1e-6, 1 - 1e-6)).astype(np.float32)
+    g = correlated_normal((h, w), int(params.dropout_cell_px), rng)
+    return (g < thr) & (pz > 0) & (depth_m > 0)
 
 
 # ---------------------------------------------------------------- the sensor

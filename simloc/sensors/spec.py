@@ -8,15 +8,19 @@ from simloc.errors import ParameterError
 
 
 def parse_sensor_spec(spec: str) -> tuple[str, dict]:
-    """Parse `NAME[@NOISE_SCALE][:EFFECT=off,...][,near]` into (name, params) for get_sensor.
+    """Parse `NAME[@NOISE_SCALE][:EFFECT=off,...][,near][,profile=PATH]` into (name, params).
 
     'kinect_v1@2:shadows=off,grazing=off' -> ('kinect_v1', {'noise_scale': 2.0,
     'off': ['shadows', 'grazing']}). An effect set to 'on' is simply not switched off;
-    the word 'near' asks for near mode ({'near_mode': True}).
+    the word 'near' asks for near mode ({'near_mode': True}); 'profile=PATH' (also written
+    'kinect_v1@profile=PATH') names a sensor profile ({'profile': 'PATH'}, simloc.sensors.profile),
+    which is not a model parameter: the caller reads it. PATH holds no ',' or ':'.
     """
     name, _, rest = spec.partition(":")
     name, _, scale = name.partition("@")
     params: dict = {}
+    if scale.startswith("profile="):
+        rest, scale = scale + ("," + rest if rest else ""), ""
     if scale:
         try:
             params["noise_scale"] = float(scale)
@@ -28,6 +32,11 @@ def parse_sensor_spec(spec: str) -> tuple[str, dict]:
             params["near_mode"] = True
             continue
         effect, _, state = item.partition("=")
+        if effect == "profile":
+            if not state:
+                raise ParameterError(f"sensor spec {spec!r}: profile= needs a path to a sensor profile JSON")
+            params["profile"] = state
+            continue
         if state not in ("off", "on"):
             raise ParameterError(f"sensor spec {spec!r}: expected EFFECT=off or EFFECT=on, got {item!r}")
         if state == "off":
@@ -38,11 +47,12 @@ def parse_sensor_spec(spec: str) -> tuple[str, dict]:
 
 
 def format_sensor_spec(name: str, params: dict) -> str:
-    """The inverse of parse_sensor_spec for noise_scale and off (other parameters are dropped)."""
+    """The inverse of parse_sensor_spec for noise_scale, off, near and profile (other parameters are dropped)."""
     out = name
     if "noise_scale" in params:
         out += f"@{params['noise_scale']:g}"
     items = [f"{e}=off" for e in params.get("off", [])] + (["near"] if params.get("near_mode") else [])
+    items += [f"profile={params['profile']}"] if params.get("profile") else []
     if items:
         out += ":" + ",".join(items)
     return out
