@@ -1,0 +1,248 @@
+"""Statistics of a depth sensor against a reference surface at the same pose (`simloc calibrate
+--recording`): per-pixel residual, its depth-binned bias and robust spread, its spatial structure
+(variogram), holes by cause, quantisation step and hole-mask overlap.
+
+Every function takes arrays: `depth` (H, W) float32 metres, 0 = invalid, from the sensor (real or
+simulated) and `ref` (H, W) float32 metres, 0 = no surface, the reference's ideal depth at the
+same pose (a twin drawn with the ideal sensor). Statistics count only pixels where the reference
+has a surface ("covered") and that lie left of the dead right-hand band (`valid_region`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from simloc.sensors.kinect_v1 import incidence_cos
+
+DEPTH_BINS = tuple((0.5 + 0.5 * i, 1.0 + 0.5 * i) for i in range(6))  # 0.5-3.5 m in 0.5 m bins
+ANGLE_BINS = ((0, 30), (30, 50), (50, 65), (65, 75), (75, 90))  # incidence angle, degrees
+VARIOGRAM_LAGS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96)  # px
+OUTLIER_M = 0.10  # residuals beyond this are the twin's mistakes (missing or extra surface), not noise
+STEP_DEPTHS = (1.0, 1.5, 2.0, 2.6, 3.2)
+EDGE_JUMP_REL = 0.05  # a neighbour jump above 5 % of the depth is a depth discontinuity
+EDGE_RADIUS = 3  # px either side of a discontinuity
+SHADOW_REACH = 12  # px left of a foreground edge that count as its IR-shadow side
+
+
+def robust_sd(x: np.ndarray) -> float:
+    """IQR / 1.349: the standard deviation of a Gaussian with the same interquartile range."""
+    if x.size < 20:
+        return float("nan")
+    q1, q3 = np.percentile(x, [25, 75])
+    return float((q3 - q1) / 1.349)
+
+
+def valid_region(shape: tuple[int, int], right_columns: int = 8) -> np.ndarray:
+    """(H, W) bool: every pixel but the `right_columns` right-most (always 0 in 7-Scenes depth)."""
+    m = np.ones(shape, bool)
+    if right_columns:
+        m[:, -right_columns:] = False
+    return m
+
+
+def depth_edges(ref: np.ndarray, radius: int = EDGE_RADIUS) -> np.ndarray:
+    """(H, W) bool: covered pixels within `radius` px of a depth discontinuity of the reference
+    (a neighbour jump above EDGE_JUMP_REL of the depth, or a covered/uncovered border)."""
+    g = ref
+    jump = np.zeros(g.shape, bool)
+    for axis in (0, 1):
+        a = g[1:] if axis == 0 else g[:, 1:]
+        b = g[:-1] if axis == 0 else g[:, :-1]
+        j = (np.abs(a - b) > EDGE_JUMP_REL * np.maximum(a, b)) & (a > 0) & (b > 0)
+        if axis == 0:
+            jump[1:] |= j
+            jump[:-1] |= j
+        else:
+            jump[:, 1:] |= j
+            jump[:, :-1] |= j
+    k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    return cv2.dilate(jump.view(np.uint8), k).view(bool) & (ref > 0)
+
+
+def shadow_sides(ref: np.ndarray, reach: int = SHADOW_REACH) -> tuple[np.ndarray, np.ndarray]:
+    """(shadow, lit): background pixels within `reach` px left (shadow) or right (lit) of a
+    foreground edge, i.e. with a nearer surface (by more than EDGE_JUMP_REL) that close on that
+    side along the row. The IR projector sits to the right (+x) of the camera, so its shadows fall
+    on the left of foreground objects; the right side is the control."""
+    z = np.where(ref > 0, ref, np.float32(np.inf)).astype(np.float32)
+    near_right = np.full(z.shape, np.inf, np.float32)
+    near_left = np.full(z.shape, np.inf, np.float32)
+    for d in range(1, reach + 1):
+        np.minimum(near_right[:, :-d], z[:, d:], out=near_right[:, :-d])
+        np.minimum(near_left[:, d:], z[:, :-d], out=near_left[:, d:])
+    thr = z * np.float32(1.0 - EDGE_JUMP_REL)
+    covered = ref > 0
+    return covered & (near_right < thr), covered & (near_left < thr)
+
+
+def residual(depth: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """(H, W) float32 depth - ref on pixels valid in both, NaN elsewhere and beyond OUTLIER_M."""
+    r = np.where((depth > 0) & (ref > 0), depth - ref, np.nan).astype(np.float32)
+    r[np.abs(r) > OUTLIER_M] = np.nan
+    return r
+
+
+def remove_plane(r: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """The residual in inverse depth (r / ref^2, 1/m: what a disparity error makes) with its
+    per-frame least-squares plane in (u, v) removed (a pose error's first-order trace)."""
+    e = r / np.maximum(ref, np.float32(1e-3)) ** 2
+    ok = np.isfinite(e)
+    if ok.sum() < 50:
+        return np.full_like(e, np.nan)
+    v, u = np.nonzero(ok)
+    A = np.stack([np.ones(u.size), u / 640.0, v / 480.0], 1)
+    coef, *_ = np.linalg.lstsq(A, e[ok].astype(np.float64), rcond=None)
+    out = np.full_like(e, np.nan)
+    out[ok] = e[ok] - (A @ coef).astype(np.float32)
+    return out
+
+
+def trimmed_var(x: np.ndarray, cut: float = 1.0) -> float:
+    """Variance of x without its `cut` % lowest and highest values. Not the IQR: residuals of a
+    quantising sensor take few levels, and an IQR of them jumps between multiples of the step."""
+    lo, hi = np.percentile(x, [cut, 100.0 - cut])
+    return float(np.var(x[(x >= lo) & (x <= hi)]))
+
+
+def semivariogram(e: np.ndarray, lags=VARIOGRAM_LAGS) -> np.ndarray:
+    """Semivariogram of an (H, W) field with NaN gaps: for each lag h (px, along rows and columns
+    pooled), gamma(h) = trimmed_var(e(x + h) - e(x)) / 2 (1 % cut at each end). Returns (len(lags),)."""
+    out = []
+    for h in lags:
+        d = np.concatenate([(e[:, h:] - e[:, :-h]).ravel(), (e[h:] - e[:-h]).ravel()])
+        d = d[np.isfinite(d)]
+        out.append(0.5 * trimmed_var(d) if d.size >= 20 else np.nan)
+    return np.asarray(out, np.float64)
+
+
+def fit_variogram(lags, gamma) -> dict:
+    """Fit gamma(h) = nugget + sill (1 - exp(-(h / L)^2)) (a Gaussian-correlated field plus
+    short-range noise) by least squares over a grid of L. Returns nugget and sill as standard
+    deviations (sqrt) and L in px: the correlation length (correlation 1/e at lag L)."""
+    lags = np.asarray(lags, np.float64)
+    gamma = np.asarray(gamma, np.float64)
+    ok = np.isfinite(gamma)
+    lags, gamma = lags[ok], gamma[ok]
+    best = None
+    for L in np.geomspace(2.0, 400.0, 120):
+        A = np.stack([np.ones_like(lags), 1.0 - np.exp(-((lags / L) ** 2))], 1)
+        coef, *_ = np.linalg.lstsq(A / gamma[:, None], np.ones_like(gamma), rcond=None)  # relative error
+        coef = np.maximum(coef, 0.0)
+        err = float(np.sum((A @ coef / gamma - 1.0) ** 2))
+        if best is None or err < best[0]:
+            best = (err, L, coef)
+    if best is None:
+        return {"nugget_sd": float("nan"), "sill_sd": float("nan"), "length_px": float("nan")}
+    _, L, (nug, sill) = best
+    return {"nugget_sd": float(np.sqrt(nug)), "sill_sd": float(np.sqrt(sill)), "length_px": float(L)}
+
+
+def quantisation_step(values: np.ndarray, z: float, half_width: float = 0.1) -> float:
+    """Median spacing between neighbouring distinct depths within z +- half_width, metres."""
+    vals = np.unique(values[(values > z - half_width) & (values < z + half_width)])
+    if vals.size < 3:
+        return float("nan")
+    return float(np.median(np.diff(vals)))
+
+
+@dataclass
+class FrameMasks:
+    """Per-frame pixel classes, from the reference alone (the same for real and simulated)."""
+
+    covered: np.ndarray
+    depth_bin: np.ndarray  # (H, W) int8, -1 outside DEPTH_BINS
+    angle_bin: np.ndarray  # (H, W) int8
+    edge: np.ndarray
+    shadow: np.ndarray
+    lit: np.ndarray
+
+
+def frame_masks(ref: np.ndarray, K: np.ndarray, right_columns: int = 8) -> FrameMasks:
+    covered = (ref > 0) & valid_region(ref.shape, right_columns)
+    db = np.full(ref.shape, -1, np.int8)
+    for i, (lo, hi) in enumerate(DEPTH_BINS):
+        db[covered & (ref >= lo) & (ref < hi)] = i
+    ang = np.degrees(np.arccos(np.clip(incidence_cos(ref, K), 0.0, 1.0)))
+    ab = np.full(ref.shape, -1, np.int8)
+    for i, (lo, hi) in enumerate(ANGLE_BINS):
+        ab[covered & (ang >= lo) & (ang < hi)] = i
+    shadow, lit = shadow_sides(ref)
+    return FrameMasks(covered, db, ab, depth_edges(ref) & covered, shadow & covered, lit & covered)
+
+
+class Accumulator:
+    """Pools one sensor's statistics over frames (see `summary` for what it reports)."""
+
+    def __init__(self):
+        self.res = [[] for _ in DEPTH_BINS]
+        self.counts = {}  # class -> [holes, pixels]
+        self.gammas, self.gamma_bins = [], []
+        self.values = []
+        self.iou = []
+
+    def _count(self, key, holes: np.ndarray, mask: np.ndarray) -> None:
+        c = self.counts.setdefault(key, [0, 0])
+        c[0] += int((holes & mask).sum())
+        c[1] += int(mask.sum())
+
+    def add(self, depth: np.ndarray, ref: np.ndarray, m: FrameMasks, holes_other: np.ndarray | None = None,
+            variogram: bool = True, dither: np.random.Generator | None = None) -> None:
+        """One frame. holes_other: the other sensor's hole mask (for the IoU); dither: adds a uniform
+        +-0.5 mm to the residual, undoing the millimetre rounding of both depth PNGs so that the
+        IQR of integer residuals does not jump between whole millimetres."""
+        holes = (depth <= 0) & m.covered
+        r = residual(depth, ref)
+        if dither is not None:
+            r += dither.uniform(-5e-4, 5e-4, r.shape).astype(np.float32)
+        for i in range(len(DEPTH_BINS)):
+            sel = (m.depth_bin == i) & np.isfinite(r)
+            self.res[i].append(r[sel])
+            self._count(("depth", i), holes, m.depth_bin == i)
+        for i in range(len(ANGLE_BINS)):
+            self._count(("angle", i), holes, m.angle_bin == i)
+        self._count("all", holes, m.covered)
+        self._count("edge", holes, m.edge)
+        self._count("off_edge", holes, m.covered & ~m.edge)
+        self._count("shadow", holes, m.shadow)
+        self._count("lit", holes, m.lit)
+        if variogram:
+            r[~m.covered] = np.nan
+            self.gammas.append(semivariogram(remove_plane(r, ref)))
+        self.values.append(depth[m.covered & (depth > 0)][::7])
+        if holes_other is not None:
+            a, b = holes, holes_other & m.covered
+            union = int((a | b).sum())
+            self.iou.append(int((a & b).sum()) / union if union else float("nan"))
+
+    def rate(self, key) -> float:
+        h, n = self.counts.get(key, (0, 0))
+        return h / n if n else float("nan")
+
+    def summary(self) -> dict:
+        """bias_mm / sd_mm per depth bin (median and IQR/1.349 of the residual), hole rates (share of
+        covered pixels with no depth) overall, per depth bin, per incidence angle, within
+        EDGE_RADIUS px of a discontinuity and away from one, on the shadow and the lit side;
+        variogram of the plane-removed inverse-depth residual and its fit; quantisation steps;
+        mean hole-mask IoU against the other sensor when given."""
+        out = {"bias_mm": [], "sd_mm": [], "pixels": []}
+        for i in range(len(DEPTH_BINS)):
+            x = np.concatenate(self.res[i]) if self.res[i] else np.zeros(0)
+            out["bias_mm"].append(1e3 * float(np.median(x)) if x.size >= 20 else float("nan"))
+            out["sd_mm"].append(1e3 * robust_sd(x))
+            out["pixels"].append(int(x.size))
+        out["hole_rate"] = self.rate("all")
+        out["hole_rate_depth"] = [self.rate(("depth", i)) for i in range(len(DEPTH_BINS))]
+        out["hole_rate_angle"] = [self.rate(("angle", i)) for i in range(len(ANGLE_BINS))]
+        for k in ("edge", "off_edge", "shadow", "lit"):
+            out[f"hole_rate_{k}"] = self.rate(k)
+        g = np.nanmedian(np.stack(self.gammas), axis=0) if self.gammas else np.full(len(VARIOGRAM_LAGS), np.nan)
+        out["variogram_lags_px"] = list(VARIOGRAM_LAGS)
+        out["variogram"] = g.tolist()
+        out["variogram_fit"] = fit_variogram(VARIOGRAM_LAGS, g)
+        vals = np.concatenate(self.values) if self.values else np.zeros(0)
+        out["quantisation_step_mm"] = {f"{z:g}": 1e3 * quantisation_step(vals, z) for z in STEP_DEPTHS}
+        out["hole_iou"] = float(np.nanmean(self.iou)) if self.iou else float("nan")
+        return out
