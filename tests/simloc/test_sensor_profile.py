@@ -99,6 +99,18 @@ def test_commands_refuse_a_bad_profile_in_one_line(tmp_path, capsys, command):
     assert not (tmp_path / "o").exists()
 
 
+def test_render_with_a_profile_records_its_params(tmp_path):
+    profile = _write(tmp_path / "p.json", GOOD)
+    out = tmp_path / "r"
+    assert main(["render", "--scene", "room", "--frames", "2", "--sequences", "2", "--test-sequences", "1",
+                 "--width", "80", "--height", "60", "--out", str(out), "--sensor-profile", profile,
+                 "--sensor-param", "edge_jump_px=3", "--no-progress", "--workers", "1"]) == 0
+    params = json.loads((out / "manifest.json").read_text())["sensor"]["params"]
+    assert params["distortion_sd"] == 0.001 and params["dropout_rate"] == [0.05]
+    assert params["edge_jump_px"] == 3  # --sensor-param goes on top of the profile
+    assert "shadows" in params["off"]
+
+
 def test_study_condition_names_a_profile(tmp_path):
     path = _write(tmp_path / "p.json", GOOD)
     for text in (f"kinect_v1:profile={path}", f"kinect_v1@profile={path}"):
