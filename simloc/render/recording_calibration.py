@@ -52,6 +52,7 @@ BLOCK = 50  # source frames per twin block with --split all (about 1.7 s of a 30
 FIT_BLOCK = 20  # measured frames alternate between fit and held out in blocks of this many source frames
 SPLITS = ("test", "all")
 WORK_MARK = ".simloc-calibrate-work"
+MIN_COVERAGE = 0.2  # share of the measured pixels where the twin must have a surface
 GOALS = {"sd_within": 0.15, "hole_rate_points": 1.5, "hole_iou": 0.45}
 
 
@@ -280,6 +281,11 @@ def calibrate_recording(cfg: RecordingCalibrationConfig, log=print) -> dict:
         if len(fit_frames) < 3 or len(eval_frames) < 3:
             raise SimlocError(f"{root}: {len(fit_frames)} frames to fit and {len(eval_frames)} to evaluate; "
                               f"need at least 3 each (lower --every, or measure --split all)")
+        covered = np.mean([float((f.ref > 0).mean()) for f in fit_frames + eval_frames])
+        if covered < MIN_COVERAGE:
+            raise SimlocError(f"{root}: the twin covers {100 * covered:.1f} % of the measured frames' pixels "
+                              f"(need {100 * MIN_COVERAGE:.0f} %): the measured poses look where the fused frames "
+                              f"did not (try --split all, or a twin fused from frames that saw the same place)")
         log(f"measuring {len(fit_frames)} frames to fit, {len(eval_frames)} held out "
             f"(every {cfg.every}-th frame, alternating blocks of {FIT_BLOCK})")
         params, notes = fit_kinect_v1(fit_frames, seed=cfg.seed, log=log)

@@ -166,6 +166,10 @@ def test_calibrate_recording_end_to_end_on_a_rendered_recording(tmp_path):
     assert ratios and all(0.7 < x < 1.3 for x in ratios), ratios  # the model is the recording's sensor
     assert "| 1-1.5 |" in (out / "t.md").read_text() and (out / "f.png").stat().st_size > 10_000
     assert main(["calibrate", "--recording", str(rec), "--out", str(out / "p.json")]) == 2  # exists
+    # room's two short sequences look at different walls: the test split's twin covers nothing there
+    assert main(["calibrate", "--recording", str(rec), "--split", "test", "--every", "8", "--no-control",
+                 "--out", str(tmp_path / "none" / "p.json"), "--no-progress"]) == 2
+    assert not (tmp_path / "none").exists()
 
 
 @pytest.mark.slow
