@@ -8,6 +8,7 @@ from simloc.errors import SimlocError
 from simloc.render.job import MAX_FRAMES, RIGS, RenderConfig, render_dataset
 from simloc.render.sim7 import SIM7_NAME, render_sim7
 from simloc.sensors import sensor_names
+from simloc.sensors.profile import profile_params
 from simloc.sensors.spec import parse_sensor_params
 
 NAME = "render"
@@ -51,6 +52,9 @@ def add_arguments(p):
     p.add_argument("--sensor", default="kinect_v1", help=f"sensor model: {', '.join(sensor_names())}")
     p.add_argument("--sensor-param", action="append", default=[], metavar="KEY=VALUE", type=str,
                    help="sensor model parameter (repeatable), e.g. --sensor-param max_depth=3.5")
+    p.add_argument("--sensor-profile", default=None, metavar="PROFILE.json",
+                   help="sensor parameters fitted to a real sensor (simloc calibrate --recording --out); "
+                        "--sensor-param values override them")
     p.add_argument("--off", nargs="+", action="extend", default=[], metavar="EFFECT",
                    help="switch sensor effects off by name, depth or colour, e.g. --off motion_blur shadows "
                         "(kinect_v1's colour effects: motion_blur, exposure, white_balance, vignetting, "
@@ -101,12 +105,14 @@ def run(args) -> int:
         raise SimlocError("--resume and --force exclude each other")
     if args.trajectory_align and not args.trajectory:
         raise SimlocError("--trajectory-align needs --trajectory")
-    params = parse_sensor_params(args.sensor_param)
-    if args.off:  # added to any off=[...] given with --sensor-param
+    given_params = parse_sensor_params(args.sensor_param)
+    params = profile_params(args.sensor_profile, args.sensor, given_params)
+    if args.off:  # added to any off=[...] given with --sensor-param or the profile
         _check_has_effects(args.sensor, args.off)
         given = params.get("off") or []
         params["off"] = list(dict.fromkeys([*(given.split(",") if isinstance(given, str) else given), *args.off]))
-    check_sensor_params(args.sensor, params, flag="--off" if args.off and len(params) == 1 else "--sensor-param")
+    only_off = args.off and not given_params and not args.sensor_profile
+    check_sensor_params(args.sensor, params, flag="--off" if only_off else "--sensor-param")
     cfg = RenderConfig(
         scene=args.scene, frames=args.frames, out=args.out, sensor=args.sensor,
         sensor_params=params, seed=args.seed, sequences=args.sequences,
