@@ -5,7 +5,7 @@ from __future__ import annotations
 from simloc.commands._options import SEED, SIDE, WORKERS, check_sensor_params, integer, number
 from simloc.commands._scene_args import add_mesh_arguments, mesh_options_from_args
 from simloc.errors import SimlocError
-from simloc.render.job import MAX_FRAMES, RIGS, RenderConfig, render_dataset
+from simloc.render.job import MAX_FRAMES, POSES, RIGS, RenderConfig, render_dataset
 from simloc.render.sim7 import SIM7_NAME, render_sim7
 from simloc.sensors import sensor_names
 from simloc.sensors.spec import parse_sensor_params
@@ -46,9 +46,11 @@ def add_arguments(p):
     p.add_argument("--height", type=SIDE, default=480, help="image height, px")
     p.add_argument("--focal", type=number(0, 1e6, lo_open=True), default=None,
                    help="depth camera focal length, px (default 585 at 640 px width, scaled with --width)")
-    p.add_argument("--rig", choices=RIGS, default="registered",
+    p.add_argument("--rig", choices=RIGS, default=None,
                    help="registered: one camera for colour and depth; "
-                        "7scenes: colour from an f=525 camera 2.5 cm beside the depth camera")
+                        "7scenes: colour from an f=525 camera 2.5 cm beside the depth camera; "
+                        "source: a digital twin's recording's own rig (its camera.json, else the 7-Scenes rig). "
+                        "Default: source for a twin (--scene TWIN.ply), registered otherwise")
     p.add_argument("--workers", type=WORKERS, default=0, help="render processes (0 = one per core)")
     p.add_argument("--shard", type=str, default="1/1", help="render only share I of N of the sequences")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
@@ -71,8 +73,13 @@ def add_arguments(p):
                    help="with --trajectory: replay every given sequence K times (copy c of sequence s is written as "
                         "sequence c*N+s, N the largest given sequence number)")
     p.add_argument("--max-unobserved", type=float, default=0.2,
-                   help="with --jitter and a digital twin (--scene TWIN.ply): re-draw a pose whose share of pixels "
-                        "where the twin has no surface exceeds this")
+                   help="with --jitter or --poses free-space and a digital twin (--scene TWIN.ply): re-draw a pose "
+                        "whose share of pixels where the twin has no surface exceeds this")
+    p.add_argument("--poses", choices=POSES, default=None,
+                   help="free-space: --frames N new views over a digital twin's free space (LENS-style): centres "
+                        "spread evenly inside the recording's camera volume, at least --clearance from every "
+                        "surface, each looking at surface the recording observed; stills (no motion blur), all "
+                        "for training; the recording's test poses are never read")
     add_mesh_arguments(p)
 
 
@@ -90,7 +97,7 @@ def run(args) -> int:
         workers=args.workers, shard=_shard(args.shard), resume=args.resume, force=args.force, gl=args.gl,
         rig=args.rig, progress=not args.no_progress, trajectory=args.trajectory,
         trajectory_align=args.trajectory_align, jitter=args.jitter, copies=args.copies,
-        max_unobserved=args.max_unobserved,
+        max_unobserved=args.max_unobserved, poses=args.poses,
     )
     if args.scene == SIM7_NAME:
         for s in render_sim7(cfg):

@@ -16,7 +16,7 @@ from simloc.format.layout import frame_stem, sequence_dir_name
 from simloc.format.validate import MapOf, check_shape, read_json
 
 MANIFEST = "manifest.json"
-TOP_FILES = ("TrainSplit.txt", "TestSplit.txt", "camera.json", MANIFEST)
+TOP_FILES = ("TrainSplit.txt", "TestSplit.txt", "camera.json", MANIFEST, "free-space.png")
 FRAME_SUFFIXES = ("color.png", "depth.png", "depth.ideal.png", "material.png", "pose.txt")
 
 MANIFEST_SHAPE = {

@@ -27,7 +27,9 @@ from simloc.dataset.writer import frame_complete, write_frame
 from simloc.errors import SimlocError
 from simloc.format import (
     CameraRig,
+    DatasetFormatError,
     PinholeIntrinsics,
+    atomic_write_bytes,
     seven_scenes_T_color_depth,
     write_camera_json,
     write_split,
@@ -35,7 +37,7 @@ from simloc.format import (
 from simloc.format.lock import acquire
 from simloc.format.manifest import read_manifest
 from simloc.geometry import invert_rigid
-from simloc.render import twin
+from simloc.render import free_views, twin
 from simloc.render.trajectory import MotionConfig, SequencePlan, plan_sequence
 from simloc.render.trajectory_io import load_replay, replay_plans
 from simloc.scene.build import build_scene
@@ -47,7 +49,9 @@ from simloc.sensors.scale import sensor_record, sensor_scale
 CHUNK = 20  # frames per work unit
 MAX_FRAMES = 10_000_000  # per run; far beyond any dataset of this kind (7-Scenes has 43,000 frames)
 MIN_BYTES_PER_PIXEL = 0.5  # lower bound of a frame's PNG files per pixel, for the free-space check
-RIGS = ("registered", "7scenes")
+RIGS = ("registered", "7scenes", "source")  # source: a twin's recording's own rig (TWIN.json "camera")
+POSES = ("free-space",)
+FREE_SPACE_FIGURE = "free-space.png"  # written beside a --poses free-space render
 
 
 @dataclass
@@ -69,7 +73,7 @@ class RenderConfig:
     force: bool = False
     gl: str | None = None
     fps: float = 30.0
-    rig: str = "registered"
+    rig: str | None = None  # None: "source" for a digital twin, "registered" otherwise
     progress: bool = True
     trajectory: list | None = None  # replay given poses (7-Scenes sequence folders / TUM files)
     trajectory_align: bool = False  # move the given poses into the scene's camera volume, z up
@@ -77,6 +81,7 @@ class RenderConfig:
     jitter: str | None = None  # "0.2m,15deg": perturb every replayed pose (simloc.render.twin)
     copies: int = 1  # replay every given sequence this many times
     max_unobserved: float = 0.2  # with jitter: re-draw views of a twin that see no surface in more of the image
+    poses: str | None = None  # "free-space": new views over a twin's free space (simloc.render.free_views)
 
 
 def test_sequence_ids(n: int, m: int) -> list[int]:
@@ -99,15 +104,45 @@ def plan_sequences(frames: int, n: int, m: int, test_ids: list[int] | None = Non
             for k in range(1, n + 1)]
 
 
-def camera_rig(cfg: RenderConfig) -> CameraRig:
+def default_rig(spec) -> str:
+    """The rig a scene renders in without --rig: a twin in its recording's own rig, else registered."""
+    return "source" if spec is not None and spec.twin else "registered"
+
+
+def source_rig(spec, width: int, height: int) -> CameraRig:
+    """A twin's recording rig (TWIN.json "camera": the source's camera.json, or the 7-Scenes rig when
+    the source had none), its intrinsics scaled to width x height."""
+    if spec is None or not spec.twin:
+        raise SimlocError("--rig source needs a digital twin as --scene (a mesh written by simloc reconstruct, "
+                          "with TWIN.json beside it)")
+    cam = spec.twin.get("camera")
+    try:
+        rig = CameraRig.from_json(cam, source=f"{spec.source}: TWIN.json camera") if cam is not None \
+            else CameraRig.seven_scenes_default()
+    except DatasetFormatError as e:
+        raise SimlocError(str(e)) from None
+    sx, sy = width / rig.width, height / rig.height
+    rig.depth, rig.color = rig.depth.scaled(sx, sy), rig.color.scaled(sx, sy)
+    rig.width, rig.height = width, height
+    return rig
+
+
+def camera_rig(cfg: RenderConfig, spec=None) -> CameraRig:
+    """The rig of a render: cfg.rig (None: default_rig(spec)) at cfg.width x cfg.height."""
     s = cfg.width / 640.0
     if cfg.focal is not None and not (np.isfinite(cfg.focal) and cfg.focal > 0):
         raise SimlocError(f"--focal must be a positive number of pixels, got {cfg.focal}")
+    name = cfg.rig or default_rig(spec)
+    if name == "source":
+        if cfg.focal is not None:
+            raise SimlocError(f"--focal {cfg.focal:g}: a twin renders in its recording's own rig by default "
+                              f"(TWIN.json camera); give --rig registered or --rig 7scenes to set a focal length")
+        return source_rig(spec, cfg.width, cfg.height)
     f = cfg.focal if cfg.focal is not None else 585.0 * s
     depth = PinholeIntrinsics(f, f, cfg.width / 2.0, cfg.height / 2.0)
-    if cfg.rig == "registered":
+    if name == "registered":
         return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=depth, registered=True)
-    if cfg.rig == "7scenes":
+    if name == "7scenes":
         T = seven_scenes_T_color_depth()  # colour <- depth of the real 7-Scenes Kinect, rotation included
         color = PinholeIntrinsics(525.0 * s, 525.0 * s, cfg.width / 2.0, cfg.height / 2.0)
         return CameraRig(width=cfg.width, height=cfg.height, depth=depth, color=color,
@@ -155,7 +190,7 @@ def _render_chunk(task) -> int:
     views = w["views"]
     for i, T in enumerate(poses):
         index = start + i
-        T_prev = prev if i == 0 else poses[i - 1]
+        T_prev = T if views.get("stills") else prev if i == 0 else poses[i - 1]
         if views.get("jitter") is not None:
             T, T_prev, rgb, depth_ideal, flags, _ = twin.draw_view(
                 lambda T_: r.render(T_, w["K_depth"]), T, T_prev, views["jitter"], views["free"],
@@ -210,7 +245,72 @@ def _view_options(cfg: RenderConfig, spec, built) -> dict:
     """What render workers need to draw twin views and jittered poses."""
     jitter = twin.parse_jitter(cfg.jitter) if cfg.jitter else None
     return {"twin": spec.twin is not None, "jitter": jitter, "free": built.free if jitter else None,
-            "max_unobserved": cfg.max_unobserved}
+            "max_unobserved": cfg.max_unobserved, "stills": cfg.poses == "free-space"}
+
+
+def _free_space_setup(cfg: RenderConfig, spec) -> tuple[list[SequencePlan], dict]:
+    """Checks a --poses free-space request; returns its plans (all training sequences) and identity entries."""
+    if cfg.poses not in POSES:
+        raise SimlocError(f"--poses {cfg.poses!r}: expected one of {', '.join(POSES)}")
+    if not spec.twin:
+        raise SimlocError(f"--poses free-space: --scene {cfg.scene} is not a digital twin (a mesh written by "
+                          f"simloc reconstruct, with TWIN.json beside it)")
+    given = [f for f, v in (("--trajectory", cfg.trajectory), ("--jitter", cfg.jitter),
+                            ("--copies", cfg.copies != 1), ("--sequences", cfg.sequences is not None),
+                            ("--test-sequences", cfg.test_sequences is not None)) if v]
+    if given:
+        raise SimlocError(f"--poses free-space cannot be combined with {', '.join(given)}: it plans --frames N "
+                          f"views in sequences of at most {free_views.SEQUENCE_FRAMES}, all for training")
+    if cfg.frames is None:
+        raise SimlocError("--poses free-space needs --frames N (how many views)")
+    if not 0.0 <= cfg.max_unobserved <= 1.0:
+        raise SimlocError(f"--max-unobserved {cfg.max_unobserved}: expected a share between 0 and 1")
+    free_views.recording_poses(spec.twin)  # the source's training poses are readable, before anything else
+    sizes = free_views.sequence_sizes(cfg.frames)
+    plans = [SequencePlan(k, n, "train") for k, n in enumerate(sizes, 1)]
+    ident = {"poses": "free-space", "clearance": spec.camera.clearance, "max_unobserved": cfg.max_unobserved,
+             "motion_blur": "off (stills: each view's previous pose is itself)"}
+    return plans, ident
+
+
+def _plan_free_space(geometry, req, gl):
+    """In a render process: (views (N, 4, 4), counts)."""
+    from simloc.render.renderer import Renderer
+
+    w, h = req.check_size
+    r = Renderer(geometry, w, h, gl=gl)
+    try:
+        return free_views.plan_free_space(req, lambda T, K: r.render(T, K, depth_only=True)[1])
+    finally:
+        r.close()
+
+
+def build_surface_sample(built, seed: int, n: int = 20000) -> np.ndarray:
+    """(n, 3) seeded points on the scene's surface."""
+    import trimesh
+
+    return np.asarray(trimesh.sample.sample_surface(built.collision, n, seed=int(seed % 2**32))[0])
+
+
+def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[dict, dict]:
+    """{sequence: (N, 4, 4)} views over the twin's free space and the planner's counts (in one spawned
+    render process: this process never opens GL)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    recorded = np.concatenate(list(free_views.recording_poses(spec.twin).values()))
+    s = free_views.CHECK_WIDTH / rig.width
+    size = (free_views.CHECK_WIDTH, max(1, int(round(rig.height * s))))
+    K = rig.depth.scaled(s, size[1] / rig.height).matrix()
+    surface = build_surface_sample(built, cfg.seed)
+    req = free_views.FreeSpaceRequest(
+        frames=cfg.frames, clearance=spec.camera.clearance, max_unobserved=cfg.max_unobserved, seed=cfg.seed,
+        recorded=recorded, K_check=K, check_size=size, surface=surface,
+        free_origin=built.free.origin, free_pitch=built.free.pitch, free_clearance=built.free.clearance)
+    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+        T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
+    seqs = free_views.split_sequences(T)
+    return {k: t for k, t in enumerate(seqs, 1)}, counts
 
 
 def _scene_digest(spec) -> str:
@@ -230,7 +330,7 @@ def _identity(cfg: RenderConfig, spec, plans, rig, sensor) -> dict:
         "width": cfg.width,
         "height": cfg.height,
         "fps": cfg.fps,
-        "rig": cfg.rig,
+        "rig": cfg.rig or default_rig(spec),
         "camera": rig.to_json(),
         "sequences": [p.seq for p in plans],
         "train_sequences": [p.seq for p in plans if p.split == "train"],
@@ -331,7 +431,11 @@ def render_dataset(cfg: RenderConfig) -> dict:
         _precheck_output(Path(cfg.out), cfg)
     spec = resolve_scene(cfg.scene, **cfg.mesh_options)
     replay = None
-    if cfg.trajectory:
+    free_identity = {}
+    if cfg.poses is not None:
+        plans, free_identity = _free_space_setup(cfg, spec)
+        n_seq = len(plans)
+    elif cfg.trajectory:
 
         replay = load_replay(cfg.trajectory)
         replay, view_identity = _view_setup(cfg, spec, replay)
@@ -344,7 +448,7 @@ def render_dataset(cfg: RenderConfig) -> dict:
         frames = cfg.frames if cfg.frames is not None else spec.frames_per_sequence * n_seq
         default_split = cfg.sequences is None and cfg.test_sequences is None
         plans = plan_sequences(frames, n_seq, m_seq, getattr(spec, "test_ids", None) if default_split else None)
-    rig = camera_rig(cfg)
+    rig = camera_rig(cfg, spec)
     out = Path(cfg.out or Path("data") / spec.name)
     identity = json.loads(json.dumps(_identity(cfg, spec, plans, rig, sensor)))  # as stored: tuples -> lists
     if replay is not None:
@@ -354,6 +458,7 @@ def render_dataset(cfg: RenderConfig) -> dict:
             identity["trajectory_alignment"] = np.round(replay.alignment, 12).tolist()
     if replay is not None:
         identity.update(view_identity)
+    identity.update(free_identity)
     if cfg.mesh_options:
         identity["mesh_options"] = json.loads(json.dumps(dict(sorted(cfg.mesh_options.items()))))
     check_request(cfg, plans, out)
@@ -367,8 +472,12 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
     i, n = cfg.shard
     built = build_scene(spec)
     motion = MotionConfig(fps=cfg.fps)
-    poses = {}
+    poses, free_counts = {}, None
+    if cfg.poses is not None:
+        poses, free_counts = free_space_poses(cfg, spec, built, rig)
     for p in mine:
+        if cfg.poses is not None:
+            continue
         if replay is not None:
             poses[p.seq] = replay.sequences[p.seq].T_world_cam
         else:
@@ -389,6 +498,7 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
         "twin": {"mesh": str(Path(spec.source).resolve()), "source": spec.twin.get("source"),
                  "world_frame": spec.twin.get("world_frame")} if spec.twin else None,
         "frames_total": sum(p.frames for p in plans),
+        "free_space": free_counts,
         "shard": f"{i}/{n}" if n > 1 else None,
         "rendered_sequences": [p.seq for p in plans] if n == 1 else [],
         "files": {"color": "RGB PNG", "depth": "uint16 PNG, mm, 65535 = invalid",
@@ -403,6 +513,10 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
         if n > 1 and (out / "manifest.json").is_file():  # a sibling shard's: keep what it finished
             manifest["rendered_sequences"] = read_manifest(out).get("rendered_sequences", [])
         job.begin(manifest, [p.seq for p in mine])
+        if free_counts is not None:  # the sampled views over the twin's floor plan
+            atomic_write_bytes(out / FREE_SPACE_FIGURE, free_views.floor_plan_png(
+                build_surface_sample(built, cfg.seed), free_views.recording_poses(spec.twin),
+                np.concatenate([poses[k] for k in sorted(poses)]), spec.name))
         write_split(out / "TrainSplit.txt", identity["train_sequences"])
         write_split(out / "TestSplit.txt", identity["test_sequences"])
         write_camera_json(out / "camera.json", rig)
