@@ -12,7 +12,7 @@ The experiment of the digital-twin docs page (docs/synthetic-then-real.md), end 
    rendered with the Kinect v1 model (`simloc render --trajectory`). Under `--val-split heldout`
    the third training walk is the validation set, so the networks train on the first two.
 2. Its twin from the training split (`simloc reconstruct`), and the twin's fidelity at the
-   held-out test poses (`examples/twin_fidelity.py`: coverage, depth error, colour PSNR, figure).
+   held-out test poses (`simloc compare`: coverage, depth error, holes, colour PSNR, figure).
 3. Twin views around the poses of the two training walks (`simloc render --scene TWIN.ply
    --trajectory ... --jitter ... --copies K`, Kinect v1 model).
 4. Each model trained on real only and on real + twin views (`--extra-train`, `--extra-ratio`),
@@ -59,6 +59,7 @@ from simloc.format import (  # noqa: E402
     atomic_write_text,
     frame_stem,
     pose_indices,
+    read_split,
     sequence_dir_name,
 )
 
@@ -133,6 +134,21 @@ def train_config(args, epochs: int, extra: list[str], seed: int) -> TrainConfig:
                                cache=True))
 
 
+def twin_fidelity(real: Path, twin: Path, out: Path, size: list[str]) -> None:
+    """The twin drawn (ideal sensor) at every 10th pose of the test walk, against those frames
+    (`simloc compare --reference ideal`: coverage, depth error against the walk's noise-free depth, holes,
+    colour PSNR, figure) into OUT/fidelity."""
+    poses = out / "fidelity-poses"
+    poses.mkdir(parents=True, exist_ok=True)
+    test = real / sequence_dir_name(read_split(real / "TestSplit.txt")[0])
+    for k, i in enumerate(pose_indices(test)[::10]):
+        shutil.copyfile(test / f"{frame_stem(i)}.pose.txt", poses / f"{frame_stem(k)}.pose.txt")
+    sh("-m", "simloc", "render", "--scene", str(twin), "--trajectory", str(poses), "--sensor", "ideal", *size,
+       "--out", str(out / "fidelity-render"), "--force", "--no-progress")
+    sh("-m", "simloc", "compare", "--data", str(real), "--render", str(out / "fidelity-render"), "--out",
+       str(out / "fidelity"), "--reference", "ideal", "--no-progress")
+
+
 def build_data(args, out: Path) -> tuple[Path, Path]:
     """Steps 1-3: the sparse "real" dataset, its twin and fidelity, the twin views."""
     size = ["--width", str(args.width), "--height", str(args.height)]
@@ -167,9 +183,8 @@ def build_data(args, out: Path) -> tuple[Path, Path]:
     if not (twin.is_file() and twin.with_suffix(".json").is_file()):
         twin.parent.mkdir(parents=True, exist_ok=True)
         sh("-m", "simloc", "reconstruct", "--data", str(real), "--out", str(twin), "--no-progress")
-    if not (out / "fidelity" / "fidelity.json").is_file():
-        sh("examples/twin_fidelity.py", "--real", str(real), "--twin", str(twin), "--out",
-           str(out / "fidelity"), "--every", "10")
+    if not (out / "fidelity" / "compare.json").is_file():
+        twin_fidelity(real, twin, out, size)
     if not complete(views):
         sh("-m", "simloc", "render", "--scene", str(twin), "--trajectory", str(real / "seq-01"),
            "--trajectory", str(real / "seq-02"), "--jitter", args.jitter, "--copies", str(args.copies),

@@ -24,6 +24,9 @@ def add_arguments(p):
                    help="a render frame matches the recording's frame whose camera centre is nearest when it lies "
                         "within this many metres")
     p.add_argument("--pose-tol-deg", type=number(0, 180), default=0.5, help="... and its rotation within this")
+    p.add_argument("--reference", choices=("depth", "ideal"), default="depth",
+                   help="the recording's depth to compare with: depth.png (what the sensor measured) or "
+                        "depth.ideal.png (a simloc render's noise-free depth)")
     p.add_argument("--no-figure", action="store_true", help="no compare.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -38,7 +41,8 @@ def _mm(v) -> str:
 
 def run(args) -> int:
     cfg = CompareConfig(data=args.data, render=args.render, out=args.out, pose_tol_m=args.pose_tol_m,
-                        pose_tol_deg=args.pose_tol_deg, figure=not args.no_figure, progress=not args.no_progress)
+                        pose_tol_deg=args.pose_tol_deg, reference=args.reference, figure=not args.no_figure,
+                        progress=not args.no_progress)
     s = compare(cfg)
     print(f"compared {s['frames']} frames ({s['frames_unmatched']} of the render unmatched): coverage "
           f"{_pct(s['coverage_median'])}, depth error median {_mm(s['depth_error_median_m'])} / 90 % "

@@ -7,7 +7,8 @@ the two are compared:
 
 - coverage: share of REAL's valid depth pixels where the render has a surface;
 - depth error |real - render| (metres) on those covered pixels: median, 90th percentile, share
-  within 5 cm (REAL's depth.png, the sensor's; the render's depth.ideal.png when it has one);
+  within 5 cm (REAL's depth.png, the sensor's, or with reference "ideal" its depth.ideal.png;
+  the render's depth.ideal.png when it has one);
 - holes: REAL's invalid depth on pixels where the render has a surface (the sensor's holes), and
   the render's pixels without surface (for a twin: where the recording never looked);
 - colour PSNR (dB) over the pixels where the render's colour shows a surface (pyrender's background
@@ -48,6 +49,7 @@ from simloc.format.lock import acquire
 
 WITHIN = 0.05  # metres: the "within 5 cm" share
 REPORT_FILES = ("compare.json", "compare.csv", "compare.md", "compare.png")
+REFERENCES = ("depth", "ideal")
 
 
 @dataclass
@@ -57,6 +59,7 @@ class CompareConfig:
     out: str | None = None  # report folder (default RENDER/compare)
     pose_tol_m: float = 0.005
     pose_tol_deg: float = 0.5
+    reference: str = "depth"  # REAL's depth.png, or "ideal": its depth.ideal.png (a synthetic recording)
     figure: bool = True
     progress: bool = True
 
@@ -115,6 +118,15 @@ def _rig_summary(rig: CameraRig) -> dict:
             "colour_f": [rig.color.fx, rig.color.fy], "size": [rig.width, rig.height]}
 
 
+def _reference_path(ref: FrameRef, reference: str) -> Path:
+    if reference == "ideal":
+        p = ref.stem.with_name(ref.stem.name + ".depth.ideal.png")
+        if not p.is_file():
+            raise SimlocError(f"--reference ideal: {p} not found (only simloc renders have depth.ideal.png)")
+        return p
+    return ref.depth_path
+
+
 def check_config(cfg: CompareConfig) -> tuple[Path, Path, Path]:
     data, render = Path(cfg.data), Path(cfg.render)
     for flag, p in (("--data", data), ("--render", render)):
@@ -123,6 +135,8 @@ def check_config(cfg: CompareConfig) -> tuple[Path, Path, Path]:
     for flag, v in (("--pose-tol-m", cfg.pose_tol_m), ("--pose-tol-deg", cfg.pose_tol_deg)):
         if not (np.isfinite(v) and v >= 0):
             raise ParameterError(f"{flag} {v}: expected a non-negative number")
+    if cfg.reference not in REFERENCES:
+        raise ParameterError(f"--reference {cfg.reference!r}: expected one of {', '.join(REFERENCES)}")
     out = Path(cfg.out) if cfg.out else render / "compare"
     if out.exists() and not out.is_dir():
         raise SimlocError(f"--out {out}: exists and is not a folder")
@@ -150,7 +164,7 @@ def compare(cfg: CompareConfig) -> dict:
                      dynamic_ncols=True):
         ideal = r.stem.with_name(r.stem.name + ".depth.ideal.png")
         d_render = read_depth_png(ideal if ideal.is_file() else r.depth_path, rig_render.depth_scale)
-        d_real = read_depth_png(q.depth_path, rig_real.depth_scale)
+        d_real = read_depth_png(_reference_path(q, cfg.reference), rig_real.depth_scale)
         c_real, c_render = read_color(q.color_path), read_color(r.color_path)
         for what, a, b in (("depth", d_real, d_render), ("colour", c_real, c_render)):
             if a.shape[:2] != b.shape[:2]:
@@ -162,12 +176,12 @@ def compare(cfg: CompareConfig) -> dict:
     summary = summarise(rows, np.concatenate(errs))
     summary.update({"data": str(data.resolve()), "render": str(render.resolve()),
                     "frames_in_render": len(render_refs), "frames_unmatched": int((match < 0).sum()),
-                    "pose_tol_m": cfg.pose_tol_m, "pose_tol_deg": cfg.pose_tol_deg,
+                    "reference": cfg.reference, "pose_tol_m": cfg.pose_tol_m, "pose_tol_deg": cfg.pose_tol_deg,
                     "rig_real": _rig_summary(rig_real), "rig_render": _rig_summary(rig_render),
                     "same_rig": bool(np.allclose(rig_real.color.matrix(), rig_render.color.matrix())
                                      and rig_real.registered == rig_render.registered)})
     with acquire(out, "simloc compare"):  # created and locked only once there is a report to write
-        write_report(out, summary, rows, pairs if cfg.figure else None, rig_real, rig_render)
+        write_report(out, summary, rows, pairs if cfg.figure else None, rig_real, rig_render, cfg.reference)
     summary["out"] = str(out)
     return summary
 
@@ -219,7 +233,7 @@ def summary_markdown(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path, summary: dict, rows: list[dict], pairs, rig_real, rig_render) -> None:
+def write_report(out: Path, summary: dict, rows: list[dict], pairs, rig_real, rig_render, reference: str) -> None:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "compare.json", {"summary": summary, "frames": rows})
     buf = io.StringIO()
@@ -229,10 +243,10 @@ def write_report(out: Path, summary: dict, rows: list[dict], pairs, rig_real, ri
     atomic_write_text(out / "compare.csv", buf.getvalue())
     atomic_write_text(out / "compare.md", summary_markdown(summary))
     if pairs:
-        atomic_write_bytes(out / "compare.png", figure_png(rows, pairs, rig_real, rig_render))
+        atomic_write_bytes(out / "compare.png", figure_png(rows, pairs, rig_real, rig_render, reference))
 
 
-def figure_png(rows: list[dict], pairs, rig_real: CameraRig, rig_render: CameraRig) -> bytes:
+def figure_png(rows: list[dict], pairs, rig_real: CameraRig, rig_render: CameraRig, reference: str) -> bytes:
     """The frame of median coverage (colours, depths, residual) and the per-frame curves."""
     import matplotlib
 
@@ -244,7 +258,7 @@ def figure_png(rows: list[dict], pairs, rig_real: CameraRig, rig_render: CameraR
     r, q = pairs[k]
     ideal = r.stem.with_name(r.stem.name + ".depth.ideal.png")
     d_render = read_depth_png(ideal if ideal.is_file() else r.depth_path, rig_render.depth_scale)
-    d_real = read_depth_png(q.depth_path, rig_real.depth_scale)
+    d_real = read_depth_png(_reference_path(q, reference), rig_real.depth_scale)
     vmax = float(np.percentile(d_real[d_real > 0], 99)) if (d_real > 0).any() else 4.0
     fig, ax = plt.subplots(3, 3, figsize=(13, 11))
     ax[0, 0].imshow(read_color(q.color_path))

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from simloc.errors import SimlocError
 from simloc.format import (
@@ -215,6 +216,7 @@ class FreeSpaceRequest:
     free_origin: np.ndarray
     free_pitch: float
     free_clearance: np.ndarray
+    progress: bool = False
 
 
 def plan_free_space(req: FreeSpaceRequest, render_depth) -> tuple[np.ndarray, dict]:
@@ -239,6 +241,8 @@ def plan_free_space(req: FreeSpaceRequest, render_depth) -> tuple[np.ndarray, di
                           f"inside the recording's camera volume that the recording saw as empty")
     el_lo, el_hi = vol.elevation_deg[0] - ANGLE_MARGIN, vol.elevation_deg[1] + ANGLE_MARGIN
     out, tried, dropped, passes, rejected = [], 0, 0, 0, 0
+    bar = tqdm(total=req.frames, unit="view", desc="plan free-space views", disable=not req.progress,
+               dynamic_ncols=True)
     order: list[int] = []
     while len(out) < req.frames and passes < MAX_PASSES:
         # the first pass walks the farthest-point order; later ones (more views than free voxels) revisit it
@@ -254,11 +258,13 @@ def plan_free_space(req: FreeSpaceRequest, render_depth) -> tuple[np.ndarray, di
                 dropped += 1
                 continue
             out.append(T)
+            bar.update()
             if len(out) == req.frames:
                 break
         passes += 1
         if len(out) == before:
             break
+    bar.close()
     counts.update({"centres_tried": tried, "directions_rejected": rejected, "centres_dropped": dropped,
                    "views": len(out), "passes": passes, "volume_lo": vol.lo.round(4).tolist(),
                    "volume_hi": vol.hi.round(4).tolist(), "up": vol.up.round(6).tolist(),

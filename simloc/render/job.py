@@ -306,9 +306,16 @@ def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[di
     req = free_views.FreeSpaceRequest(
         frames=cfg.frames, clearance=spec.camera.clearance, max_unobserved=cfg.max_unobserved, seed=cfg.seed,
         recorded=recorded, K_check=K, check_size=size, surface=surface,
-        free_origin=built.free.origin, free_pitch=built.free.pitch, free_clearance=built.free.clearance)
-    with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-        T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
+        free_origin=built.free.origin, free_pitch=built.free.pitch, free_clearance=built.free.clearance,
+        progress=cfg.progress)
+    saved = os.environ.get("LP_NUM_THREADS")
+    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread, as in the render workers
+    try:
+        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
+    finally:
+        if saved is None:
+            os.environ.pop("LP_NUM_THREADS", None)
     seqs = free_views.split_sequences(T)
     return {k: t for k, t in enumerate(seqs, 1)}, counts
 

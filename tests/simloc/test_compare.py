@@ -82,11 +82,13 @@ def test_source_rig_wins_on_the_real_recording(tmp_path):
 
 def test_a_dataset_compared_with_itself_is_exact(seven_scenes_rig_twin, tmp_path):
     rec, _ = seven_scenes_rig_twin
-    run_cli("compare", "--data", rec, "--render", rec, "--out", tmp_path / "self", "--no-progress")
-    s = json.loads((tmp_path / "self" / "compare.json").read_text())["summary"]
-    assert s["frames"] == 24 and s["frames_unmatched"] == 0
-    assert s["coverage_median"] == 1.0 and s["depth_error_median_m"] == 0.0 and s["within_5cm"] == 1.0
-    assert s["colour_psnr_db_median"] == float("inf") and s["same_rig"]
+    for ref in ("depth", "ideal"):  # the ideal sensor: depth.png is depth.ideal.png within its range
+        run_cli("compare", "--data", rec, "--render", rec, "--out", tmp_path / "self", "--reference", ref,
+                "--no-figure" if ref == "ideal" else "--no-progress", "--no-progress")
+        s = json.loads((tmp_path / "self" / "compare.json").read_text())["summary"]
+        assert s["frames"] == 24 and s["frames_unmatched"] == 0 and s["reference"] == ref
+        assert s["coverage_median"] == 1.0 and s["depth_error_median_m"] == 0.0 and s["within_5cm"] == 1.0
+        assert s["colour_psnr_db_median"] == float("inf") and s["same_rig"]
     for f in ("compare.csv", "compare.md", "compare.png"):
         assert (tmp_path / "self" / f).stat().st_size > 0
 
