@@ -73,12 +73,19 @@ def _frames(root: Path) -> list[FrameRef]:
     return refs
 
 
+def _orthonormal(R: np.ndarray) -> np.ndarray:
+    """The nearest rotations to (N, 3, 3) matrices (recorded 7-Scenes rotations are orthonormal only to
+    about 3e-4, enough to read as 1.5 degrees from themselves)."""
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
 def match_frames(T_render: np.ndarray, T_real: np.ndarray, tol_m: float, tol_deg: float) -> np.ndarray:
     """For each render pose (N, 4, 4), the index of the real pose (M, 4, 4) with the nearest camera
     centre when it lies within tol_m and its rotation within tol_deg; -1 otherwise."""
     tree = cKDTree(T_real[:, :3, 3])
     d, j = tree.query(T_render[:, :3, 3])
-    R_rel = np.einsum("nji,njk->nik", T_render[:, :3, :3], T_real[j, :3, :3])
+    R_rel = np.einsum("nji,njk->nik", _orthonormal(T_render[:, :3, :3]), _orthonormal(T_real[j, :3, :3]))
     cos = np.clip((np.trace(R_rel, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
     ok = (d <= tol_m) & (np.degrees(np.arccos(cos)) <= tol_deg)
     return np.where(ok, j, -1)

@@ -138,6 +138,9 @@ def test_frames_match_by_pose_within_tolerance():
     turned[1, :3, :3] = axis_angle_to_rotation(np.radians([1.0, 0, 0])) @ turned[1, :3, :3]  # 1 deg
     np.testing.assert_array_equal(match_frames(moved, T, 0.005, 0.5), [-1, 1])
     np.testing.assert_array_equal(match_frames(turned, T, 0.005, 0.5), [3, -1])
+    sloppy = Q.copy()
+    sloppy[:, :3, :3] *= 1 - 1.5e-4  # recorded rotations are orthonormal only to about 3e-4
+    np.testing.assert_array_equal(match_frames(sloppy, T, 0.005, 0.5), [3, 1])
 
 
 def test_bad_comparisons_are_refused_in_one_line(seven_scenes_rig_twin, small_dataset, tmp_path):
