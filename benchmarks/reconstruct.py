@@ -6,10 +6,14 @@
 2. End to end: `reconstruct()` (PNG decoding in threads, fusion, meshing, PLY writing).
 3. Rendering the twin (simloc's renderer, 640x480, colour + depth) at its full size and at
    --max-triangles budgets, against the procedural `room` scene it was rendered from.
+4. `--parts load`: end to end (`reconstruct()` in a fresh child process) alone and with one
+   CPU-bound process (a busy loop) beside it, for libgomp's default wait (spinning 300 000 times,
+   the baseline), OMP_WAIT_POLICY=PASSIVE and what simloc sets when nothing is set (a short spin,
+   simloc/dataset/reconstruct.py SPIN_COUNT); the settings interleave within every repeat.
 Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
 640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
 
-    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3] [--parts integrate,e2e,render]
+    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3] [--parts integrate,e2e,render,load]
 """
 
 from __future__ import annotations
@@ -48,6 +52,83 @@ def integrate_fps(data: str, frames: int, policy: str) -> float:
     return float(p.stdout.strip().splitlines()[-1])
 
 
+def child_e2e(data: str, frames: int) -> float:
+    """frames/s of reconstruct() (decode + fuse) over the first `frames` train frames, in this process."""
+    from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
+
+    with tempfile.TemporaryDirectory() as tmp:
+        sub = _subset(data, frames, Path(tmp) / "data")
+        info = reconstruct(ReconstructConfig(data=str(sub), out=str(Path(tmp) / "t.ply"), progress=False))
+    return float(info["fuse_fps"])
+
+
+def _subset(data: str, frames: int, out: Path) -> Path:
+    """A folder of symbolic links to the first `frames` frames of the train split (one sequence)."""
+    from simloc.dataset.reconstruct import list_frames
+
+    refs = list_frames(Path(data), "train", 1)[:frames]
+    seq = out / "seq-01"
+    seq.mkdir(parents=True)
+    for k, r in enumerate(refs):
+        for f in r.stem.parent.glob(r.stem.name + ".*"):
+            (seq / (f"frame-{k:06d}" + f.name[len(r.stem.name):])).symlink_to(f.resolve())
+    (out / "TrainSplit.txt").write_text("sequence1\n")
+    (out / "TestSplit.txt").write_text("")
+    if (Path(data) / "camera.json").is_file():
+        (out / "camera.json").symlink_to((Path(data) / "camera.json").resolve())
+    return out
+
+
+BASELINE = "libgomp's default (GOMP_SPINCOUNT=300000)"
+LOAD_SETTINGS = {  # name -> environment changes (None: remove the variable)
+    BASELINE: {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": "300000"},
+    "OMP_WAIT_POLICY=PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None},
+    "simloc (nothing set)": {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None},
+}
+LOAD_KEYS = dict(zip(("default", "passive", "simloc"), LOAD_SETTINGS))
+
+
+def _hog() -> subprocess.Popen:
+    """One CPU-bound process: a Python busy loop."""
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"])
+
+
+def e2e_fps(data: str, frames: int, changes: dict, hog: bool) -> float:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    for k, v in changes.items():
+        if v is None:
+            env.pop(k, None)
+        else:
+            env[k] = v
+    h = _hog() if hog else None
+    try:
+        p = subprocess.run([sys.executable, __file__, "--child-e2e", data, "--frames", str(frames)], env=env,
+                           capture_output=True, text=True, check=True)
+    finally:
+        if h is not None:
+            h.kill()
+            h.wait()
+    return float(p.stdout.strip().splitlines()[-1])
+
+
+def load_part(data: str, frames: int, repeats: int, names: list[str]) -> dict:
+    """Median end-to-end frames/s per (setting, alone | beside a busy loop), interleaved per repeat."""
+    runs = {(s, h): [] for s in names for h in (False, True)}
+    for _ in range(repeats):
+        for (s, h), v in runs.items():
+            v.append(e2e_fps(data, frames, LOAD_SETTINGS[s], h))
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    base = med.get((BASELINE, False))
+    print("| setting | alone | beside one busy process | beside / alone | alone vs the default alone |")
+    print("|---|---|---|---|---|")
+    for s in names:
+        a, b = med[(s, False)], med[(s, True)]
+        rel = f"{a / base:.2f}x" if base else "(default not run)"
+        print(f"| {s} | {a:.1f} frames/s | {b:.1f} frames/s | {b / a:.2f}x | {rel} |")
+    print(f"(median of {repeats}; {frames} frames end to end; 1-min load average now {os.getloadavg()[0]:.1f})")
+    return {f"load {s} {'busy' if h else 'alone'}": v for (s, h), v in med.items()}
+
+
 def render_fps(geometry, poses, K, n: int = 30) -> float:
     from simloc.render.renderer import Renderer
 
@@ -67,10 +148,16 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--parts", default="integrate,e2e,render", help="which measurements, comma-separated")
+    ap.add_argument("--load-settings", default="default,passive,simloc",
+                    help="--parts load: which of default,passive,simloc to measure")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child-e2e", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child:
         print(child_integrate(a.child, a.frames))
+        return
+    if a.child_e2e:
+        print(child_e2e(a.child_e2e, a.frames))
         return
     from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
     from simloc.format import read_pose, read_rig
@@ -88,6 +175,11 @@ def main() -> None:
           f"data {data}, {a.frames} frames of 640x480")
     res = {}
     parts = set(a.parts.split(","))
+    if "load" in parts:
+        res.update(load_part(data, a.frames, a.repeats, [LOAD_KEYS[k] for k in a.load_settings.split(",")]))
+        if parts == {"load"}:
+            print(json.dumps({k: round(v, 2) for k, v in res.items()}))
+            return
     for policy in ("ACTIVE", "PASSIVE") if "integrate" in parts else ():
         res[f"integrate_{policy}"] = statistics.median(integrate_fps(data, a.frames, policy) for _ in range(a.repeats))
     if "integrate" in parts:

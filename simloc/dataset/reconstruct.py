@@ -16,6 +16,7 @@ pyrender/OSMesa in one process in either import order (tests/simloc/test_reconst
 from __future__ import annotations
 
 import datetime
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -160,14 +161,53 @@ def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig) -> tuple:
     return depth, color, T_world_cam
 
 
-def import_open3d():
-    """Import Open3D with OpenMP's own wait policy unless the user set OMP_WAIT_POLICY.
+OMP_VARIABLES = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
+BUSY_CORES = 0.5  # cores kept busy by other processes from which on idle OpenMP threads sleep
 
-    Measured on the 2-core machine (BENCHMARKS.md): with both cores free, `simloc reconstruct` of
-    1334 640x480 frames ran at 38.9 frames/s with spinning threads (ACTIVE) and 25.9 with sleeping
-    ones (PASSIVE); with other jobs on the cores, sleeping threads were 13-15x faster. So a shared
-    machine should set OMP_WAIT_POLICY=PASSIVE; the setting must be in the environment before the
-    OpenMP runtime starts."""
+
+def _gomp_loaded() -> bool:
+    """Whether GNU OpenMP is already loaded in this process (it reads its settings once, when it loads)."""
+    try:
+        return "libgomp" in Path("/proc/self/maps").read_text()
+    except OSError:
+        return False
+
+
+def _cpu_times() -> tuple[float, float] | None:
+    try:
+        f = [float(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return f[3] + (f[4] if len(f) > 4 else 0.0), sum(f)  # (idle + iowait, all)
+
+
+def busy_cores(sample_s: float = 0.25) -> float | None:
+    """How many cores other processes keep busy now: the machine's non-idle share over sample_s
+    (this process sleeps meanwhile) times the core count; None where /proc/stat cannot be read."""
+    a = _cpu_times()
+    time.sleep(sample_s)
+    b = _cpu_times()
+    if a is None or b is None or b[1] <= a[1]:
+        return None
+    return (1.0 - (b[0] - a[0]) / (b[1] - a[1])) * (os.cpu_count() or 1)
+
+
+def import_open3d():
+    """Import Open3D with an OpenMP wait policy that suits the machine now, unless the user set
+    OMP_WAIT_POLICY or GOMP_SPINCOUNT.
+
+    Open3D's TSDF integration opens several short OpenMP parallel regions per frame. With every core
+    free, idle threads that spin (libgomp's default) are fastest: sleeping ones (PASSIVE) cost a wake-up
+    per region, a third of the speed (BENCHMARKS.md). When another process keeps a core busy, a
+    spinning thread takes the core its working sibling waits for, and fusion collapsed (0.08 against
+    2.2 frames/s sleeping, benchmarks/reconstruct.py). So when other processes keep at least
+    BUSY_CORES cores busy as Open3D loads, simloc sets OMP_WAIT_POLICY=PASSIVE; otherwise it leaves
+    OpenMP's default. A load that starts after Open3D loaded is not seen. The setting must be in
+    the environment before libgomp loads; when it is already loaded, nothing changes."""
+    if not any(k in os.environ for k in OMP_VARIABLES) and not _gomp_loaded():
+        busy = busy_cores()
+        if busy is not None and busy >= BUSY_CORES:
+            os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
     import open3d
 
     return open3d
@@ -233,6 +273,7 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
 
     bar = tqdm(total=len(refs), unit="frame", desc=f"reconstruct {root.name}", disable=not cfg.progress,
                dynamic_ncols=True)
+    import_open3d()  # before the clock: loading Open3D is not fusion (seconds on a busy machine)
     t0 = time.perf_counter()
     try:
         with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion

@@ -10,6 +10,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -304,3 +305,37 @@ print("ok")
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300,
                        env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 0 and "ok" in p.stdout.splitlines(), p.stderr[-2000:]
+
+
+@pytest.mark.parametrize("busy,given,expected", [(1.2, {}, "PASSIVE"), (0.1, {}, None),
+                                                 (1.2, {"GOMP_SPINCOUNT": "5"}, None),
+                                                 (0.1, {"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE")])
+def test_idle_openmp_threads_sleep_only_when_other_processes_keep_a_core_busy(busy, given, expected):
+    """simloc reconstruct's wait policy: PASSIVE when other processes keep >= BUSY_CORES cores busy as
+    Open3D loads (spinning threads collapsed fusion there), OpenMP's default otherwise; a user's
+    OMP_WAIT_POLICY or GOMP_SPINCOUNT is never touched."""
+    code = f"""
+import os
+import simloc.dataset.reconstruct as r
+r.busy_cores = lambda: {busy}
+r.import_open3d()
+print(os.environ.get("OMP_WAIT_POLICY"))
+"""
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**env, **given, "PYTHONPATH": str(ROOT)})
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip().splitlines()[-1] == str(expected)
+
+
+def test_busy_cores_sees_a_busy_loop():
+    from simloc.dataset.reconstruct import busy_cores
+
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        b = busy_cores(0.5)
+    finally:
+        hog.kill()
+        hog.wait()
+    assert b is not None and 0.5 <= b <= (os.cpu_count() or 1) + 1e-6
