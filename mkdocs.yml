@@ -34,6 +34,9 @@ not_in_nav: |
   fusionloc/demo_report.md
   study/*.md
   twins/*.md
+  real-recordings-views.md
+  real/views/*.md
+  real/views/compare/*.md
 
 validation:
   omitted_files: warn
