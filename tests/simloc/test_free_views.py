@@ -143,3 +143,41 @@ def test_bad_free_space_requests_are_refused_in_one_line(twin_without_test_poses
                     tmp_path / "x", "--no-progress", check=False)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and words in p.stderr, p.stderr
         assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("stills", [True, False])
+def test_free_space_views_are_stills_for_the_colour_model(stills, tmp_path):
+    """With --poses free-space every frame's previous pose is the frame's own (no motion blur between
+    views far apart); other renders keep the recorded previous pose."""
+    from simloc.format import CameraRig
+    from simloc.render import job
+    from simloc.sensors import get_sensor
+    from simloc.sensors.scale import sensor_scale
+
+    seen = []
+
+    class Renderer:
+        def render(self, T, K):
+            return np.zeros((12, 16, 3), np.uint8), np.full((12, 16), 2.0, np.float32), np.zeros((12, 16), np.uint8)
+
+    class Sensor:
+        def depth(self, d, ctx, rng):
+            seen.append(ctx.T_world_cam_prev.copy())
+            return d
+
+        def color(self, rgb, ctx, rng):
+            return rgb
+
+    rig = CameraRig(width=16, height=12)
+    job._W.update(renderer=Renderer(), sensor=Sensor(), scale=sensor_scale(get_sensor("ideal"), 16, 12), seed=0,
+                  rig=rig, out=tmp_path, fps=30.0, K_depth=rig.depth.matrix(), K_color=rig.depth.matrix(),
+                  T_depth_color=np.eye(4), views={"stills": stills, "twin": False})
+    (tmp_path / "seq-01").mkdir()
+    poses = [_pose([0.5 * k, 0, 0]) for k in range(3)]
+    try:
+        assert job._render_chunk((1, 0, poses, poses[0])) == 3
+    finally:
+        job._W.clear()
+    want = poses if stills else [poses[0], poses[0], poses[1]]
+    for got, T in zip(seen, want):
+        np.testing.assert_array_equal(got, T)
