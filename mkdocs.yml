@@ -36,6 +36,9 @@ not_in_nav: |
   study/*.md
   twins/*.md
   real/*.md
+  real-recordings-views.md
+  real/views/*.md
+  real/views/compare/*.md
 
 validation:
   omitted_files: warn
