@@ -59,7 +59,8 @@ def add_arguments(p):
     p.add_argument("--trajectory", action="append", default=None, metavar="PATH",
                    help="render along given poses instead of planning (repeatable, one sequence each): a 7-Scenes "
                         "sequence folder of frame-XXXXXX.pose.txt files, a 7-Scenes scene folder (all its seq-XX), "
-                        "or a TUM file 'timestamp tx ty tz qx qy qz qw'; --frames is then not needed")
+                        "a TUM file 'timestamp tx ty tz qx qy qz qw', or a COLMAP images.txt; --frames is then not "
+                        "needed")
     p.add_argument("--trajectory-align", action="store_true",
                    help="move the given poses (all with one rigid transform) upright into the scene's camera volume: "
                         "the cameras' up -> z, centred in the volume; the written poses are then the moved ones")

@@ -5,7 +5,10 @@ Two formats, both camera-to-world with an OpenCV camera (x right, y down, z forw
 - a 7-Scenes sequence folder: `frame-XXXXXX.pose.txt` files, 4x4 matrices (tabs, commas or
   spaces; CRLF or LF), read in frame order; or a 7-Scenes scene folder with `seq-XX` folders
   (every sequence replayed, its TrainSplit.txt / TestSplit.txt kept when present);
-- a TUM RGB-D trajectory file: one `timestamp tx ty tz qx qy qz qw` line per pose, `#` comments.
+- a TUM RGB-D trajectory file: one `timestamp tx ty tz qx qy qz qw` line per pose, `#` comments;
+- a COLMAP `images.txt` (a file whose name ends in `images.txt`): world-to-camera
+  `IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME` lines, inverted, in the order of the image names
+  (what `simloc export --format colmap` writes).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simloc.dataset.export.colmap import read_colmap_images
 from simloc.errors import SimlocError
 from simloc.format import (
     DatasetFormatError,
@@ -110,14 +114,24 @@ def write_tum(path: str | Path, traj: Trajectory) -> None:
     Path(path).write_text("\n".join(lines) + "\n")
 
 
+def read_colmap(path: str | Path) -> Trajectory:
+    """A COLMAP images.txt: the camera-to-world poses of its images, in image-name order."""
+    try:
+        images = read_colmap_images(path)
+    except SimlocError as e:
+        raise TrajectoryError(str(e)) from None
+    return Trajectory(np.stack([T for _, T in images]), None, str(path))
+
+
 def read_trajectory(path: str | Path) -> Trajectory:
-    """One trajectory: a 7-Scenes sequence folder or a TUM file."""
+    """One trajectory: a 7-Scenes sequence folder, a COLMAP images.txt or a TUM file."""
     path = Path(path)
     if path.is_dir():
         return read_sevenscenes_sequence(path)
     if path.is_file():
-        return read_tum(path)
-    raise TrajectoryError(f"{path}: trajectory not found (expected a 7-Scenes sequence folder or a TUM file)")
+        return read_colmap(path) if path.name.endswith("images.txt") else read_tum(path)
+    raise TrajectoryError(f"{path}: trajectory not found (expected a 7-Scenes sequence folder, a COLMAP "
+                          f"images.txt or a TUM file)")
 
 
 def load_replay(paths: list[str]) -> Replay:

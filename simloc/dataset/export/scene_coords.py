@@ -1,0 +1,91 @@
+"""Scene coordinates: the world point (x, y, z, metres) that each pixel sees, from a depth image
+and the camera's pose; and depth sampled between pixel centres.
+
+Pixel centres are at (u + 0.5, v + 0.5) (simloc's convention, and COLMAP's; ACE's and DSAC*'s
+principal point at the image centre W/2, H/2 reads the same way). Two resolutions:
+- full: one point per pixel, (H, W, 3) float32, NaN where the depth is invalid;
+- stride 8: one point per 8x8 cell at the cell's centre (8 j + 4, 8 i + 4), what ACE and DSAC*
+  predict; (3, ceil(H/8), ceil(W/8)) float32, (0, 0, 0) where invalid (DSAC*'s convention). The
+  centre of a cell lies between four pixel centres: its depth is interpolated bilinearly in inverse
+  depth (exact for a plane, whose inverse depth is affine in the image), and the cell is invalid
+  when those four pixels are not all valid or do not lie on one plane (a depth jump or a fold).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simloc.format import PinholeIntrinsics
+
+STRIDE = 8
+JUMP = 0.10  # relative depth spread above which four neighbouring pixels are not one surface
+TWIST = 2e-3  # |1/z00 + 1/z11 - 1/z01 - 1/z10| * z_min above which they are not one plane
+
+
+def pixel_rays(width: int, height: int, K: PinholeIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """(x/z, y/z) of the rays through the pixel centres, each (H, W) float64."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64) + 0.5, np.arange(height, dtype=np.float64) + 0.5)
+    return (u - K.cx) / K.fx, (v - K.cy) / K.fy
+
+
+def backproject(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np.ndarray) -> np.ndarray:
+    """depth (H, W) float metres (0 = invalid), intrinsics, (4, 4) camera-to-world ->
+    (H, W, 3) float32 world points, NaN where depth is invalid."""
+    depth = np.asarray(depth, np.float64)
+    h, w = depth.shape
+    rx, ry = pixel_rays(w, h, K)
+    X = np.stack([rx * depth, ry * depth, depth], -1)
+    T = np.asarray(T_world_cam, np.float64)
+    P = X @ T[:3, :3].T + T[:3, 3]
+    P[depth <= 0] = np.nan
+    return P.astype(np.float32)
+
+
+def plane_blocks(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(inverse depth (H, W), ok (H-1, W-1)): ok[i, j] when the four pixels (i..i+1, j..j+1) are
+    valid and lie on one plane (see the module docstring)."""
+    d = np.asarray(depth, np.float64)
+    inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    blk = np.stack([d[:-1, :-1], d[:-1, 1:], d[1:, :-1], d[1:, 1:]])
+    lo, hi = blk.min(0), blk.max(0)
+    twist = np.abs(inv[:-1, :-1] + inv[1:, 1:] - inv[:-1, 1:] - inv[1:, :-1]) * lo
+    return inv, (lo > 0) & (hi - lo <= JUMP * lo) & (twist <= TWIST)
+
+
+def interpolate_depth(inv: np.ndarray, ok: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Depth at continuous image positions (x, y) (pixel centres at u + 0.5), interpolated in inverse
+    depth between the four pixel centres around each position; up to half a pixel beyond the outer
+    centres it is extrapolated. Returns (depth metres, valid), shaped like x; depth 0 where not valid."""
+    h, w = inv.shape
+    gx, gy = np.asarray(x, np.float64) - 0.5, np.asarray(y, np.float64) - 0.5  # pixel centres at integers
+    valid = np.isfinite(gx) & np.isfinite(gy) & (gx >= -0.5) & (gx <= w - 0.5) & (gy >= -0.5) & (gy <= h - 0.5)
+    x0 = np.clip(np.floor(np.where(valid, gx, 0)), 0, w - 2).astype(np.int64)
+    y0 = np.clip(np.floor(np.where(valid, gy, 0)), 0, h - 2).astype(np.int64)
+    valid &= ok[y0, x0]
+    fx, fy = gx - x0, gy - y0
+    s = ((1 - fx) * (1 - fy) * inv[y0, x0] + fx * (1 - fy) * inv[y0, x0 + 1]
+         + (1 - fx) * fy * inv[y0 + 1, x0] + fx * fy * inv[y0 + 1, x0 + 1])
+    valid &= s > 0
+    return np.where(valid, 1.0 / np.where(valid, s, 1.0), 0.0), valid
+
+
+def cell_centres(width: int, height: int, stride: int = STRIDE) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) of the cell centres (stride j + stride/2, stride i + stride/2), each (ceil(H/s), ceil(W/s))."""
+    hc, wc = -(-height // stride), -(-width // stride)
+    return np.meshgrid(np.arange(wc) * stride + stride / 2, np.arange(hc) * stride + stride / 2)
+
+
+def scene_coords_stride(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np.ndarray,
+                        stride: int = STRIDE) -> np.ndarray:
+    """depth (H, W) metres (0 = invalid) -> (3, ceil(H/stride), ceil(W/stride)) float32 world points
+    at the cell centres, (0, 0, 0) where invalid."""
+    depth = np.asarray(depth, np.float64)
+    h, w = depth.shape
+    x, y = cell_centres(w, h, stride)
+    inv, ok = plane_blocks(depth)
+    z, valid = interpolate_depth(inv, ok, x, y)
+    X = np.stack([(x - K.cx) / K.fx * z, (y - K.cy) / K.fy * z, z], -1)
+    T = np.asarray(T_world_cam, np.float64)
+    P = X @ T[:3, :3].T + T[:3, 3]
+    P[~valid] = 0.0
+    return np.ascontiguousarray(P.transpose(2, 0, 1), dtype=np.float32)
