@@ -206,8 +206,12 @@ def cmd_train(a) -> int:
 
 
 def cmd_eval(a) -> int:
-    from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+    from pathlib import Path
 
+    from fusionloc.evaluation.evaluate import EvalConfig, evaluate
+    from fusionloc.evaluation.poses_out import check_poses_out, predictions_poses, write_poses_tum
+
+    poses_out = check_poses_out(a.poses_out)
     m = evaluate(EvalConfig(data=a.data, checkpoint=a.checkpoint, split=a.split, out=a.out,
                             device=a.device, batch_size=a.batch_size, workers=a.workers,
                             max_frames=a.max_frames, progress=not a.no_progress,
@@ -219,6 +223,11 @@ def cmd_eval(a) -> int:
     if a.refine:
         keys += ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
                  "refine_converged"]
+    if poses_out is not None:
+        out = Path(a.out) if a.out else Path(a.checkpoint).parent / f"eval_{a.split}"
+        seq, idx, T = predictions_poses(out / "predictions.csv", refined=bool(a.refine))
+        write_poses_tum(poses_out, a.data, seq, idx, T)
+        print(f"(poses written to {poses_out})", file=sys.stderr)
     print(json.dumps({k: m[k] for k in keys}, indent=2))
     return 0
 
@@ -237,8 +246,10 @@ def cmd_report(a) -> int:
 
 def cmd_predict(a) -> int:
     from fusionloc.data.poses import pose_to_tq
+    from fusionloc.evaluation.poses_out import check_poses_out
     from fusionloc.evaluation.predict import predict_files
 
+    poses_out = check_poses_out(a.poses_out)
     extra = {}
     if a.refine:
         from fusionloc.evaluation.predict import predict_and_refine_files
@@ -249,6 +260,8 @@ def cmd_predict(a) -> int:
                  "refine_converged": r.converged}
     else:
         T = predict_files(a.checkpoint, a.color, a.depth, a.camera, a.device)
+    if poses_out is not None:
+        _write_predicted_pose(poses_out, a, T)
     t, q = pose_to_tq(T)
     if a.json:
         print(json.dumps({"T_world_cam": T.tolist(), "t": t.tolist(), "q_wxyz": q.tolist(), **extra}))
@@ -261,6 +274,27 @@ def cmd_predict(a) -> int:
     print("t (m):", " ".join(f"{v:.6f}" for v in t))
     print("q (w, x, y, z):", " ".join(f"{v:.6f}" for v in q))
     return 0
+
+
+def _write_predicted_pose(path, a, T) -> None:
+    """predict --poses-out: one TUM line, timestamped as simloc export does when the frame lies in a
+    7-Scenes layout (DATASET/seq-XX/frame-XXXXXX.*), else at 0 s."""
+    from fusionloc.evaluation.poses_out import colour_poses, frame_of, write_poses_tum
+    from fusionloc.evaluation.predict import Predictor
+    from simloc.format import read_camera_json, read_rig
+    from simloc.format.tum import write_tum
+
+    where = frame_of(a.color or a.depth)
+    if a.camera:
+        rig = read_camera_json(a.camera)
+    elif where is not None:
+        rig = read_rig(where[0])
+    else:
+        rig = Predictor.load(a.checkpoint, None, "cpu").rig
+    if where is None:
+        write_tum(path, [0.0], colour_poses(T[None], rig))
+    else:
+        write_poses_tum(path, where[0], [where[1]], [where[2]], T[None], rig)
 
 
 def cmd_protocol(a) -> int:
@@ -376,6 +410,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refine each pose by point-to-plane ICP of the frame's depth against --map")
     e.add_argument("--map", default=None, metavar="MAP.ply",
                    help="scene mesh or point cloud for --refine (default: built from the training frames)")
+    e.add_argument("--poses-out", default=None, metavar="FILE.tum",
+                   help="also write the estimated poses (of the colour camera) as a TUM trajectory with the "
+                        "timestamps of `simloc export --format tum`, for evo_ape against its groundtruth.txt")
     e.set_defaults(_run=cmd_eval)
 
     r = sub.add_parser("report", help="Table II from eval/run folders", formatter_class=fmt)
@@ -394,6 +431,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--json", action="store_true", help="print one JSON object")
     pr.add_argument("--refine", choices=["icp"], default=None, help="refine the pose by ICP against --map")
     pr.add_argument("--map", default=None, metavar="MAP.ply", help="scene mesh or point cloud for --refine")
+    pr.add_argument("--poses-out", default=None, metavar="FILE.tum",
+                    help="also write the pose (of the colour camera) as a one-line TUM trajectory, timestamped as "
+                         "`simloc export --format tum` does when the frame lies in a 7-Scenes folder")
     pr.set_defaults(_run=cmd_predict)
 
     pc = sub.add_parser("protocol", help="train + eval every model on every scene, then report",
