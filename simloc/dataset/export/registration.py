@@ -60,8 +60,9 @@ def register_depth(depth_d: np.ndarray, rig: CameraRig, shape: tuple[int, int] |
         Xd = a * z - b[:, None, None]
         front = todo & (Xd[2] > 1e-6)
         zx = np.where(front, Xd[2], 1.0)
+        # a colour pixel that a depth pixel landed in may see the image up to 1 px beyond its outer centres
         zd, valid = interpolate_depth(inv, ok, rig.depth.fx * Xd[0] / zx + rig.depth.cx,
-                                      rig.depth.fy * Xd[1] / zx + rig.depth.cy)
+                                      rig.depth.fy * Xd[1] / zx + rig.depth.cy, margin=1.0)
         valid &= front
         z = np.where(valid, (zd + b[2]) / a[2], z)  # the colour z whose depth-camera z is zd
     return np.where(todo, z, 0.0).astype(np.float32)

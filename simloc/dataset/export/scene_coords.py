@@ -52,13 +52,15 @@ def plane_blocks(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return inv, (lo > 0) & (hi - lo <= JUMP * lo) & (twist <= TWIST)
 
 
-def interpolate_depth(inv: np.ndarray, ok: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def interpolate_depth(inv: np.ndarray, ok: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      margin: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Depth at continuous image positions (x, y) (pixel centres at u + 0.5), interpolated in inverse
-    depth between the four pixel centres around each position; up to half a pixel beyond the outer
+    depth between the four pixel centres around each position; up to `margin` pixels beyond the outer
     centres it is extrapolated. Returns (depth metres, valid), shaped like x; depth 0 where not valid."""
     h, w = inv.shape
     gx, gy = np.asarray(x, np.float64) - 0.5, np.asarray(y, np.float64) - 0.5  # pixel centres at integers
-    valid = np.isfinite(gx) & np.isfinite(gy) & (gx >= -0.5) & (gx <= w - 0.5) & (gy >= -0.5) & (gy <= h - 0.5)
+    valid = (np.isfinite(gx) & np.isfinite(gy) & (gx >= -margin) & (gx <= w - 1 + margin) & (gy >= -margin)
+             & (gy <= h - 1 + margin))
     x0 = np.clip(np.floor(np.where(valid, gx, 0)), 0, w - 2).astype(np.int64)
     y0 = np.clip(np.floor(np.where(valid, gy, 0)), 0, h - 2).astype(np.int64)
     valid &= ok[y0, x0]

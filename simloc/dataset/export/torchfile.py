@@ -48,11 +48,11 @@ def tensor_file_bytes(array: np.ndarray, name: str = "archive") -> bytes:
     """The bytes of a PyTorch tensor file holding `array` as a float32 tensor of the same shape."""
     a = np.ascontiguousarray(array, dtype="<f4")
     buf = io.BytesIO()
+    entries = {"data.pkl": _tensor_pickle(a.shape, a.size), "byteorder": b"little", "data/0": a.tobytes(),
+               "version": b"3\n"}
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as z:
-        z.writestr(f"{name}/data.pkl", _tensor_pickle(a.shape, a.size))
-        z.writestr(f"{name}/byteorder", "little")
-        z.writestr(f"{name}/data/0", a.tobytes())
-        z.writestr(f"{name}/version", "3\n")
+        for entry, data in entries.items():  # a fixed date: the same array gives the same bytes
+            z.writestr(zipfile.ZipInfo(f"{name}/{entry}", date_time=(1980, 1, 1, 0, 0, 0)), data)
     return buf.getvalue()
 
 
