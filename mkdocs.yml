@@ -18,6 +18,12 @@ nav:
   - Scenes: scenes.md
   - Dataset format: format.md
   - Output folders and bad inputs: robustness.md
+  - Exporting to other tools:
+      - Overview: export/index.md
+      - ACE and DSAC*: export/ace.md
+      - TUM RGB-D: export/tum.md
+      - COLMAP: export/colmap.md
+      - kapture: export/kapture.md
   - fusionloc: fusionloc.md
   - Training: training.md
   - Depth-quality study: study.md

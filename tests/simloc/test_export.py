@@ -203,6 +203,17 @@ def test_a_folder_holding_another_export_is_refused(box, tmp_path, capsys):
              "inside the dataset")
 
 
+def test_a_folder_being_written_is_refused(box, tmp_path, capsys):
+    from simloc.format.lock import acquire
+
+    out = tmp_path / "o"
+    with acquire(out, "another writer"):
+        rc = main(["export", "--data", str(box), "--format", "ace", "--out", str(out), "--no-progress"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert rc == 2 and len(err) == 1 and "is being written by" in err[0]
+        assert [p.name for p in out.iterdir()] == [".simloc.lock"]
+
+
 def test_ace_refuses_a_dataset_without_depth(box, tmp_path, capsys):
     data = tmp_path / "nodepth"
     shutil.copytree(box, data)

@@ -100,22 +100,27 @@ def test_ace_layout_reads_as_their_loaders_read_it(exported, fmt):
 
 def test_stride8_scene_coords_project_to_the_cell_centres(exported):
     """init/*.dat: the world point seen at (8 j + 4, 8 i + 4) with the exported pose and focal
-    (principal point at the image centre), (0, 0, 0) where invalid, mostly valid."""
+    (principal point at the image centre), or at jumps the point of pixel (8 j + 4, 8 i + 4), half a
+    pixel beside it; (0, 0, 0) where invalid."""
     data, outs = exported
     rig = read_rig(data)
     x, y = cell_centres(W, H)
-    valid_share = []
+    valid_share, exact = [], []
     for f in sorted((outs["ace"] / "train" / "init").iterdir()):
         P = torch.load(f, weights_only=True).numpy().transpose(1, 2, 0).astype(np.float64)
         T = np.loadtxt(outs["ace"] / "train" / "poses" / f.name.replace(".dat", ".pose.txt"))
         ok = np.abs(P).sum(-1) > 0
         uv = _project(P[ok], rig.color, T)
-        np.testing.assert_allclose(uv[:, 0], x[ok], atol=1e-3)
-        np.testing.assert_allclose(uv[:, 1], y[ok], atol=1e-3)
+        off = uv - np.stack([x[ok], y[ok]], -1)
+        at_centre = np.abs(off).max(1) < 1e-3
+        beside = np.abs(off - 0.5).max(1) < 1e-3
+        assert np.all(at_centre | beside)
+        exact.append(at_centre.mean())
         full = np.isfinite(np.load(outs["ace"] / "train" / "scene_coords" / f.name.replace(".dat", ".npy"))[..., 0])
         valid_share.append((ok.mean(), full.mean()))
     cells, pixels = np.mean(valid_share, 0)
-    assert cells > 0.75 * pixels  # the last row of cells lies half outside the 60-px image: 7/8 at most
+    assert cells > 0.8 * pixels  # the last row of cells lies half outside the 60-px image: 7/8 at most
+    assert np.mean(exact) > 0.6  # at 80x60 many cells straddle an edge of the room
 
 
 def test_full_scene_coords_are_the_backprojected_depth_on_the_mesh(exported, room_mesh):

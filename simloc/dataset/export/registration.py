@@ -18,7 +18,7 @@ import numpy as np
 from simloc.dataset.export.scene_coords import interpolate_depth, pixel_rays, plane_blocks
 from simloc.format import CameraRig
 
-ITERATIONS = 4
+ITERATIONS = 3
 
 
 def splat(depth_d: np.ndarray, rig: CameraRig, shape: tuple[int, int]) -> np.ndarray:
@@ -48,21 +48,26 @@ def register_depth(depth_d: np.ndarray, rig: CameraRig, shape: tuple[int, int] |
     if rig.registered:
         return depth_d
     shape = tuple(shape or depth_d.shape)
-    z = splat(depth_d, rig, shape).astype(np.float64)
+    guess = splat(depth_d, rig, shape).ravel()
+    todo = np.flatnonzero(guess > 0)  # only pixels that a depth pixel landed in
+    z = guess[todo].astype(np.float64)
     inv, ok = plane_blocks(depth_d)
     T = np.asarray(rig.T_color_depth, np.float64)
     Rt, t = T[:3, :3].T, T[:3, 3]
-    rx, ry = pixel_rays(shape[1], shape[0], rig.color)
-    a = np.einsum("ij,jhw->ihw", Rt, np.stack([rx, ry, np.ones_like(rx)]))  # ray in depth coords:
-    b = Rt @ t  # X_d(z) = z a - b for colour-camera z
-    todo = z > 0
+    v, u = np.divmod(todo, shape[1])
+    c = rig.color
+    ray = np.stack([(u + 0.5 - c.cx) / c.fx, (v + 0.5 - c.cy) / c.fy, np.ones(len(todo))])
+    a = Rt @ ray  # the ray in depth-camera coordinates: X_d(z) = z a - b for colour-camera z
+    b = Rt @ t
     for _ in range(ITERATIONS):
-        Xd = a * z - b[:, None, None]
-        front = todo & (Xd[2] > 1e-6)
+        Xd = a * z - b[:, None]
+        front = Xd[2] > 1e-6
         zx = np.where(front, Xd[2], 1.0)
         # a colour pixel that a depth pixel landed in may see the image up to 1 px beyond its outer centres
         zd, valid = interpolate_depth(inv, ok, rig.depth.fx * Xd[0] / zx + rig.depth.cx,
                                       rig.depth.fy * Xd[1] / zx + rig.depth.cy, margin=1.0)
         valid &= front
         z = np.where(valid, (zd + b[2]) / a[2], z)  # the colour z whose depth-camera z is zd
-    return np.where(todo, z, 0.0).astype(np.float32)
+    out = np.zeros(shape[0] * shape[1], np.float32)
+    out[todo] = z
+    return out.reshape(shape)

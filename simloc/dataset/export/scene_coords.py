@@ -7,8 +7,10 @@ principal point at the image centre W/2, H/2 reads the same way). Two resolution
 - stride 8: one point per 8x8 cell at the cell's centre (8 j + 4, 8 i + 4), what ACE and DSAC*
   predict; (3, ceil(H/8), ceil(W/8)) float32, (0, 0, 0) where invalid (DSAC*'s convention). The
   centre of a cell lies between four pixel centres: its depth is interpolated bilinearly in inverse
-  depth (exact for a plane, whose inverse depth is affine in the image), and the cell is invalid
-  when those four pixels are not all valid or do not lie on one plane (a depth jump or a fold).
+  depth (exact for a plane, whose inverse depth is affine in the image). Where those four pixels
+  are not all valid or not one plane (a depth jump, a fold, sensor noise), the cell holds the point
+  of pixel (8 j + 4, 8 i + 4) (the pixel ACE's 7-Scenes set-up samples): a surface point seen half a
+  pixel right of and below the cell centre; invalid when that pixel's depth is.
 """
 
 from __future__ import annotations
@@ -86,8 +88,14 @@ def scene_coords_stride(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np
     x, y = cell_centres(w, h, stride)
     inv, ok = plane_blocks(depth)
     z, valid = interpolate_depth(inv, ok, x, y)
+    # elsewhere: the point of pixel (8 j + 4, 8 i + 4), whose centre is half a pixel from the cell's
+    r, c = y.astype(np.int64), x.astype(np.int64)
+    inside = (r < h) & (c < w)
+    zp = np.where(inside, depth[np.minimum(r, h - 1), np.minimum(c, w - 1)], 0.0)
+    near = ~valid & (zp > 0)
+    x, y, z = np.where(near, c + 0.5, x), np.where(near, r + 0.5, y), np.where(near, zp, z)
     X = np.stack([(x - K.cx) / K.fx * z, (y - K.cy) / K.fy * z, z], -1)
     T = np.asarray(T_world_cam, np.float64)
     P = X @ T[:3, :3].T + T[:3, 3]
-    P[~valid] = 0.0
+    P[~(valid | near)] = 0.0
     return np.ascontiguousarray(P.transpose(2, 0, 1), dtype=np.float32)

@@ -112,7 +112,7 @@ class ExportSource:
         return read_pose(frame.ref.pose_path)
 
     def color_bytes(self, frame: ExportFrame) -> bytes:
-        """The colour file as it is on disk (PNG or JPEG), after checking it decodes at the rig's size."""
+        """The colour file as it is on disk (PNG or JPEG), copied without decoding."""
         return frame.ref.color_path.read_bytes()
 
     def color(self, frame: ExportFrame) -> np.ndarray:
