@@ -277,3 +277,39 @@ def test_split_selects_the_frames(box, tmp_path):
     assert sorted(p.name for p in (tmp_path / "t").iterdir()) == ["EXPORT.json", "test"]
     names = sorted(p.name for p in (tmp_path / "t" / "test" / "poses").iterdir())
     assert names == [f"seq-03-frame-{i:06d}.pose.txt" for i in range(4)]
+
+
+def _stride_reference(depth, K, T):
+    """The plain version of scene_coords_stride: interpolate_depth over the full block test at every
+    cell centre, else pixel (8 j + 4, 8 i + 4)."""
+    from simloc.dataset.export.scene_coords import cell_centres, interpolate_depth, plane_blocks
+
+    h, w = depth.shape
+    out = np.zeros((3, -(-h // 8), -(-w // 8)))
+    inv, ok = plane_blocks(depth)
+    x, y = cell_centres(w, h)
+    for i in range(out.shape[1]):
+        for j in range(out.shape[2]):
+            z, good = interpolate_depth(inv, ok, np.array([x[i, j]]), np.array([y[i, j]]), margin=0.0)
+            px, py = x[i, j], y[i, j]
+            if not good[0]:
+                r, c = int(y[i, j]), int(x[i, j])
+                if r >= h or c >= w or depth[r, c] <= 0:
+                    continue
+                z, px, py = [depth[r, c]], c + 0.5, r + 0.5
+            X = np.array([(px - K.cx) / K.fx * z[0], (py - K.cy) / K.fy * z[0], z[0]])
+            out[:, i, j] = T[:3, :3] @ X + T[:3, 3]
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_stride_scene_coords_match_the_plain_version(seed):
+    rng = np.random.default_rng(seed)
+    K = _rig(80, 60).color
+    n = np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
+    depth = _plane_depth(K, 80, 60, n, 2.0)
+    depth[:, 37:] = 1.1  # a jump
+    depth += rng.normal(0, 2e-3, depth.shape) * (rng.random(depth.shape) < 0.2)  # noise on some pixels
+    depth[rng.random(depth.shape) < 0.05] = 0  # holes
+    T = _random_rigid(rng)
+    np.testing.assert_allclose(scene_coords_stride(depth, K, T), _stride_reference(depth, K, T), atol=1e-5)

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from simloc.dataset.export.base import Exporter, register, write_bytes
-from simloc.dataset.export.scene_coords import backproject
 from simloc.dataset.export.source import ExportFrame
 from simloc.errors import SimlocError
 from simloc.format import atomic_write_text
@@ -57,17 +56,20 @@ class ColmapExporter(Exporter):
         k = int(self.options.get("points_per_frame", 0))
         if k <= 0 or not src.has_depth:
             return None
-        coords = backproject(src.coords_depth(frame), src.rig.color, src.T_world_color(frame))
-        valid = np.flatnonzero(np.isfinite(coords[..., 0]).ravel())
+        depth = src.coords_depth(frame)
+        h, w = depth.shape
+        valid = np.flatnonzero(depth.ravel() > 0)
         rng = np.random.default_rng([frame.ref.sequence, frame.ref.index])
         pick = np.sort(rng.choice(valid, size=min(k, len(valid)), replace=False))
-        h, w = coords.shape[:2]
         color = src.color(frame)
         if color.shape[:2] != (h, w):
             raise SimlocError(f"{frame.ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]}, "
                               f"expected {w}x{h} (camera.json)")
         v, u = np.divmod(pick, w)
-        return np.stack([u + 0.5, v + 0.5], 1), coords.reshape(-1, 3)[pick].astype(np.float64), color[v, u]
+        z = depth[v, u].astype(np.float64)
+        c, T = src.rig.color, src.T_world_color(frame)
+        X = np.stack([(u + 0.5 - c.cx) / c.fx * z, (v + 0.5 - c.cy) / c.fy * z, z], 1)
+        return np.stack([u + 0.5, v + 0.5], 1), X @ T[:3, :3].T + T[:3, 3], color[v, u]
 
     def write_frame(self, out, src, frame):
         record = self.frame_record(src, frame)

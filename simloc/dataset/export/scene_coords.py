@@ -15,6 +15,8 @@ principal point at the image centre W/2, H/2 reads the same way). Two resolution
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from simloc.format import PinholeIntrinsics
@@ -24,10 +26,19 @@ JUMP = 0.10  # relative depth spread above which four neighbouring pixels are no
 TWIST = 2e-3  # |1/z00 + 1/z11 - 1/z01 - 1/z10| * z_min above which they are not one plane
 
 
+@functools.lru_cache(maxsize=8)
+def _rays(width: int, height: int, fx: float, fy: float, cx: float, cy: float) -> tuple[np.ndarray, np.ndarray]:
+    u = (np.arange(width, dtype=np.float64) + 0.5 - cx) / fx
+    v = (np.arange(height, dtype=np.float64) + 0.5 - cy) / fy
+    rx, ry = np.meshgrid(u, v)
+    rx.setflags(write=False)
+    ry.setflags(write=False)
+    return rx, ry
+
+
 def pixel_rays(width: int, height: int, K: PinholeIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """(x/z, y/z) of the rays through the pixel centres, each (H, W) float64."""
-    u, v = np.meshgrid(np.arange(width, dtype=np.float64) + 0.5, np.arange(height, dtype=np.float64) + 0.5)
-    return (u - K.cx) / K.fx, (v - K.cy) / K.fy
+    """(x/z, y/z) of the rays through the pixel centres, each (H, W) float64 (cached, read-only)."""
+    return _rays(int(width), int(height), float(K.fx), float(K.fy), float(K.cx), float(K.cy))
 
 
 def backproject(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np.ndarray) -> np.ndarray:
@@ -36,11 +47,13 @@ def backproject(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np.ndarray
     depth = np.asarray(depth, np.float64)
     h, w = depth.shape
     rx, ry = pixel_rays(w, h, K)
-    X = np.stack([rx * depth, ry * depth, depth], -1)
     T = np.asarray(T_world_cam, np.float64)
-    P = X @ T[:3, :3].T + T[:3, 3]
-    P[depth <= 0] = np.nan
-    return P.astype(np.float32)
+    R, t = T[:3, :3], T[:3, 3]
+    P = np.empty((h, w, 3), np.float32)
+    z = np.where(depth > 0, depth, np.nan)
+    for k in range(3):  # world = R (rx z, ry z, z) + t, one axis at a time
+        P[..., k] = (R[k, 0] * rx + R[k, 1] * ry + R[k, 2]) * z + t[k]
+    return P
 
 
 def plane_blocks(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -82,18 +95,29 @@ def cell_centres(width: int, height: int, stride: int = STRIDE) -> tuple[np.ndar
 def scene_coords_stride(depth: np.ndarray, K: PinholeIntrinsics, T_world_cam: np.ndarray,
                         stride: int = STRIDE) -> np.ndarray:
     """depth (H, W) metres (0 = invalid) -> (3, ceil(H/stride), ceil(W/stride)) float32 world points
-    at the cell centres, (0, 0, 0) where invalid."""
+    at the cell centres, (0, 0, 0) where invalid (see the module docstring).
+
+    A cell centre (stride j + stride/2, ...) is the corner shared by pixels stride/2 - 1 and stride/2
+    of the cell in each direction, so its bilinear weights are 1/4 each: the four pixels are gathered
+    directly (the same result as `interpolate_depth` there, without the full-image block test)."""
     depth = np.asarray(depth, np.float64)
     h, w = depth.shape
     x, y = cell_centres(w, h, stride)
-    inv, ok = plane_blocks(depth)
-    z, valid = interpolate_depth(inv, ok, x, y)
+    r1, c1 = y.astype(np.int64), x.astype(np.int64)  # pixel (8 j + 4, 8 i + 4) and its upper-left neighbours
+    r0, c0 = r1 - 1, c1 - 1
+    inside = (r1 < h) & (c1 < w)
+    r1c, c1c = np.minimum(r1, h - 1), np.minimum(c1, w - 1)
+    d = np.stack([depth[r0, c0], depth[r0, c1c], depth[r1c, c0], depth[r1c, c1c]])
+    d[:, ~inside] = 0.0
+    lo, hi = d.min(0), d.max(0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
+    twist = np.abs(inv[0] + inv[3] - inv[1] - inv[2]) * lo
+    valid = (lo > 0) & (hi - lo <= JUMP * lo) & (twist <= TWIST)
+    z = np.where(valid, 4.0 / np.where(valid, inv.sum(0), 1.0), 0.0)
     # elsewhere: the point of pixel (8 j + 4, 8 i + 4), whose centre is half a pixel from the cell's
-    r, c = y.astype(np.int64), x.astype(np.int64)
-    inside = (r < h) & (c < w)
-    zp = np.where(inside, depth[np.minimum(r, h - 1), np.minimum(c, w - 1)], 0.0)
-    near = ~valid & (zp > 0)
-    x, y, z = np.where(near, c + 0.5, x), np.where(near, r + 0.5, y), np.where(near, zp, z)
+    near = ~valid & (d[3] > 0)
+    x, y, z = np.where(near, c1 + 0.5, x), np.where(near, r1 + 0.5, y), np.where(near, d[3], z)
     X = np.stack([(x - K.cx) / K.fx * z, (y - K.cy) / K.fy * z, z], -1)
     T = np.asarray(T_world_cam, np.float64)
     P = X @ T[:3, :3].T + T[:3, 3]
