@@ -18,7 +18,7 @@ import numpy as np
 from simloc.dataset.export.scene_coords import interpolate_depth, pixel_rays, plane_blocks
 from simloc.format import CameraRig
 
-ITERATIONS = 3
+ITERATIONS = 2
 
 
 def splat(depth_d: np.ndarray, rig: CameraRig, shape: tuple[int, int]) -> np.ndarray:

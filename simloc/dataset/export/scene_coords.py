@@ -60,9 +60,11 @@ def plane_blocks(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(inverse depth (H, W), ok (H-1, W-1)): ok[i, j] when the four pixels (i..i+1, j..j+1) are
     valid and lie on one plane (see the module docstring)."""
     d = np.asarray(depth, np.float64)
-    inv = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
-    blk = np.stack([d[:-1, :-1], d[:-1, 1:], d[1:, :-1], d[1:, 1:]])
-    lo, hi = blk.min(0), blk.max(0)
+    with np.errstate(divide="ignore"):
+        inv = np.where(d > 0, 1.0 / d, 0.0)
+    a, b, c, e = d[:-1, :-1], d[:-1, 1:], d[1:, :-1], d[1:, 1:]
+    lo = np.minimum(np.minimum(a, b), np.minimum(c, e))
+    hi = np.maximum(np.maximum(a, b), np.maximum(c, e))
     twist = np.abs(inv[:-1, :-1] + inv[1:, 1:] - inv[:-1, 1:] - inv[1:, :-1]) * lo
     return inv, (lo > 0) & (hi - lo <= JUMP * lo) & (twist <= TWIST)
 
@@ -74,14 +76,17 @@ def interpolate_depth(inv: np.ndarray, ok: np.ndarray, x: np.ndarray, y: np.ndar
     centres it is extrapolated. Returns (depth metres, valid), shaped like x; depth 0 where not valid."""
     h, w = inv.shape
     gx, gy = np.asarray(x, np.float64) - 0.5, np.asarray(y, np.float64) - 0.5  # pixel centres at integers
-    valid = (np.isfinite(gx) & np.isfinite(gy) & (gx >= -margin) & (gx <= w - 1 + margin) & (gy >= -margin)
-             & (gy <= h - 1 + margin))
+    with np.errstate(invalid="ignore"):
+        valid = (gx >= -margin) & (gx <= w - 1 + margin) & (gy >= -margin) & (gy <= h - 1 + margin)
     x0 = np.clip(np.floor(np.where(valid, gx, 0)), 0, w - 2).astype(np.int64)
     y0 = np.clip(np.floor(np.where(valid, gy, 0)), 0, h - 2).astype(np.int64)
-    valid &= ok[y0, x0]
+    k = y0 * w + x0
+    valid &= ok.ravel()[y0 * (w - 1) + x0]
     fx, fy = gx - x0, gy - y0
-    s = ((1 - fx) * (1 - fy) * inv[y0, x0] + fx * (1 - fy) * inv[y0, x0 + 1]
-         + (1 - fx) * fy * inv[y0 + 1, x0] + fx * fy * inv[y0 + 1, x0 + 1])
+    flat = inv.ravel()
+    top = flat[k] + fx * (flat[k + 1] - flat[k])
+    bottom = flat[k + w] + fx * (flat[k + w + 1] - flat[k + w])
+    s = top + fy * (bottom - top)
     valid &= s > 0
     return np.where(valid, 1.0 / np.where(valid, s, 1.0), 0.0), valid
 
