@@ -116,8 +116,8 @@ def export(cfg: ExportConfig) -> dict:
         atomic_write_json(out / MARKER, info)
         todo = [f for f in src.frames if mode != "resume" or not ex.done_path(out, src, f).is_file()]
         records = {}
-        with ThreadPoolExecutor(cfg.workers) as pool, \
-                show_progress(total=len(todo), desc=f"export {cfg.format}", unit="frame", disable=not cfg.progress) as bar:
+        bar = show_progress(total=len(todo), desc=f"export {cfg.format}", unit="frame", disable=not cfg.progress)
+        with ThreadPoolExecutor(cfg.workers) as pool, bar:
             for f, rec in zip(todo, pool.map(lambda f: ex.write_frame(out, src, f), todo)):
                 records[f] = rec
                 bar.update()
