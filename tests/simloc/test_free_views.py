@@ -175,7 +175,7 @@ def test_free_space_views_are_stills_for_the_colour_model(stills, tmp_path):
     (tmp_path / "seq-01").mkdir()
     poses = [_pose([0.5 * k, 0, 0]) for k in range(3)]
     try:
-        assert job._render_chunk((1, 0, poses, poses[0])) == 3
+        assert job._render_chunk((1, 0, poses, poses[0]))[0] == 3  # (frames, poses not moved)
     finally:
         job._W.clear()
     want = poses if stills else [poses[0], poses[0], poses[1]]
