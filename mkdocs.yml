@@ -42,7 +42,6 @@ not_in_nav: |
   study/*.md
   twins/*.md
   real/*.md
-  real-recordings-views.md
   real/views/*.md
   real/views/compare/*.md
 
