@@ -1,13 +1,22 @@
 """The validation set that picks `best.pt`: never the test split unless asked for.
 
-`heldout` (the default) takes it from the training split, far from the frames kept for
-training: a whole training sequence when there are three or more, else one block at the end
-of each sequence, with a gap of as many frames before it that neither set uses, so that no
-validation frame is within `gap` frames (in time) of a training frame. Frames a few
-centimetres from a training frame would make a weak validation set.
+`heldout` (the default) takes it from the training split so that validation and training
+cover the same space while no validation frame is within a few frames (in time) of a
+training frame:
+
+- `spread_blocks`: in every training sequence, `blocks` short blocks spread evenly along it,
+  each with a gap on either side that neither set uses. Every stretch of a walk is then both
+  trained on and validated, so the validation error measures what the test measures
+  (interpolation between training views), not extrapolation to one stretch training never saw.
+- `sequence`: with three or more training sequences, the last one held out whole, but only
+  when it covers the scene like the others (`sequence_coverage`); otherwise spread blocks.
+
+The split used is recorded in config.json under `validation`.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -15,6 +24,11 @@ from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError
 
 VAL_SPLITS = ("heldout", "test")
+VAL_BLOCKS = 5  # validation blocks per training sequence
+COVER_RADIUS_M = 0.3  # a frame "covers" another within this distance ...
+COVER_ANGLE_DEG = 30.0  # ... and this angle between their optical axes
+COVER_RATIO = 0.8  # the held-out sequence's coverage against the other sequences' median
+COVER_MAX_FRAMES = 600  # per sequence, evenly spaced, for the coverage measure
 
 
 def evenly_spaced(indices: list[int], limit: int | None) -> list[int]:
@@ -25,42 +39,139 @@ def evenly_spaced(indices: list[int], limit: int | None) -> list[int]:
     return [indices[i] for i in sel]
 
 
-def split_heldout(reader: SevenScenesReader, fraction: float) -> tuple[list[int], list[int], dict]:
+def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], int]:
+    """Validation blocks over positions 0..n-1 of one sequence: ([(start, stop), ...], gap).
+
+    k validation frames in min(blocks, k) blocks of about k / blocks frames, block j centred
+    in the j-th of as many equal stretches of the sequence; gap = the longest block's length,
+    left out on each side of every block (where that side has frames). Raises ConfigError when
+    no training frame would be left."""
+    nb = max(1, min(blocks, k))
+    sizes = [k // nb + (1 if j < k % nb else 0) for j in range(nb)]
+    gap = max(sizes)
+    out = []
+    for j, b in enumerate(sizes):
+        centre = (j + 0.5) * n / nb
+        start = min(max(int(round(centre - b / 2)), 0), n - b)
+        out.append((start, start + b))
+    used = np.zeros(n, bool)
+    for a, b in out:
+        used[max(0, a - gap): min(n, b + gap)] = True
+    overlap = any(out[j][1] + gap > out[j + 1][0] - gap for j in range(len(out) - 1))
+    if overlap or used.all():
+        raise ConfigError(
+            f"a training sequence of {n} frames is too short to hold out {k} frames in {nb} "
+            f"block(s) with a gap of {gap} frames on each side; use a smaller --val-fraction, "
+            "--val-split test or more frames")
+    return out, gap
+
+
+def _axes(poses: np.ndarray) -> np.ndarray:
+    """Unit optical axes (N, 3) of T_world_cam poses (normalised: tracked rotations are not
+    exactly orthonormal)."""
+    z = poses[:, :3, 2]
+    return z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
+
+
+def covered_share(poses_a: np.ndarray, poses_b: np.ndarray, radius_m: float = COVER_RADIUS_M,
+                  angle_deg: float = COVER_ANGLE_DEG) -> float:
+    """Share of the poses `poses_a` (N, 4, 4) that have a pose of `poses_b` within radius_m
+    and angle_deg (between optical axes)."""
+    if len(poses_a) == 0 or len(poses_b) == 0:
+        return 0.0
+    ta, tb = poses_a[:, :3, 3], poses_b[:, :3, 3]
+    za, zb = _axes(poses_a), _axes(poses_b)
+    cos_min = math.cos(math.radians(angle_deg))
+    hit = np.zeros(len(ta), bool)
+    for s in range(0, len(ta), 256):
+        d = np.linalg.norm(ta[s:s + 256, None] - tb[None], axis=2)
+        c = za[s:s + 256] @ zb.T
+        hit[s:s + 256] = ((d <= radius_m) & (c >= cos_min)).any(axis=1)
+    return float(hit.mean())
+
+
+def sequence_coverage(poses_by_seq: dict[int, np.ndarray]) -> dict[int, dict]:
+    """Per sequence s: `covers` (share of the other sequences' frames that have a frame of s
+    within COVER_RADIUS_M / COVER_ANGLE_DEG) and `covered` (share of s's frames that have a
+    frame of another sequence within them)."""
+    out = {}
+    for s, p in poses_by_seq.items():
+        rest = np.concatenate([q for t, q in poses_by_seq.items() if t != s])
+        out[s] = {"covers": covered_share(rest, p), "covered": covered_share(p, rest)}
+    return out
+
+
+def _sequence_is_representative(reader: SevenScenesReader, by_seq: dict[int, list[int]]
+                                ) -> tuple[bool, dict]:
+    """Whether the last training sequence covers the scene like the others (both coverage
+    shares at least COVER_RATIO times the others' median), and the numbers."""
+    poses = {s: reader.poses[evenly_spaced(idx, COVER_MAX_FRAMES)] for s, idx in by_seq.items()}
+    cov = sequence_coverage(poses)
+    held = max(by_seq)
+    others = [c for s, c in cov.items() if s != held]
+    ok = all(cov[held][key] >= COVER_RATIO * float(np.median([c[key] for c in others]))
+             for key in ("covers", "covered"))
+    return ok, {"coverage": {str(s): {k: round(v, 4) for k, v in c.items()} for s, c in cov.items()},
+                "coverage_rule": f"pose within {COVER_RADIUS_M} m and {COVER_ANGLE_DEG:g} deg; the "
+                                 f"held-out sequence needs both shares >= {COVER_RATIO} x the "
+                                 "other sequences' median"}
+
+
+def split_heldout(reader: SevenScenesReader, fraction: float, blocks: int = VAL_BLOCKS
+                  ) -> tuple[list[int], list[int], dict]:
     """Indices (train, val) into `reader` and a description of the split (for config.json).
 
-    Three or more training sequences: the last one is the validation set (`fraction` is not
-    used). One or two: in each sequence the last k = round(fraction * n) frames (at least 1)
-    are validation and the k frames before them are left out, so every validation frame is
-    more than k frames from every training frame. Raises ConfigError when a sequence is too
-    short to give training frames.
+    Three or more training sequences: the last one is the validation set when it covers the
+    scene like the others (`fraction` is not used); otherwise, and with one or two: in each
+    sequence of n frames, k = round(fraction * n) frames (at least 1) in `blocks` blocks
+    spread along it (`block_layout`), each with a gap as long as the block on either side that
+    neither set uses. Raises ConfigError when a sequence is too short to keep training frames.
     """
     if not 0.0 < fraction < 1.0:
         raise ConfigError(f"val_fraction must be in (0, 1), got {fraction}")
+    if blocks < 1:
+        raise ConfigError(f"validation blocks must be >= 1, got {blocks}")
     by_seq: dict[int, list[int]] = {}
     for i, ref in enumerate(reader.frames):
         by_seq.setdefault(ref.sequence, []).append(i)
     seqs = sorted(by_seq)
+    coverage: dict = {}
     if len(seqs) >= 3:
-        held = seqs[-1]
-        train = [i for s in seqs[:-1] for i in by_seq[s]]
-        return train, list(by_seq[held]), {
-            "method": "sequence", "sequence": held, "train_sequences": seqs[:-1],
-            "description": f"training sequence {held} held out whole"}
-    train, val, gaps = [], [], {}
+        ok, coverage = _sequence_is_representative(reader, by_seq)
+        if ok:
+            held = seqs[-1]
+            train = [i for s in seqs[:-1] for i in by_seq[s]]
+            return train, list(by_seq[held]), {
+                "method": "sequence", "sequence": held, "train_sequences": seqs[:-1], **coverage,
+                "description": f"training sequence {held} held out whole (it covers the scene "
+                               "like the others)"}
+    train, val = [], []
+    layout: dict[str, dict] = {}
     for s in seqs:
         idx = by_seq[s]
         k = max(1, int(round(len(idx) * fraction)))
-        if len(idx) < 2 * k + 1:
-            raise ConfigError(
-                f"training sequence {s} has {len(idx)} frames: too few to hold out {k} with a "
-                f"gap of {k} (--val-fraction {fraction}); use --val-split test or more frames")
-        train += idx[: len(idx) - 2 * k]
-        val += idx[len(idx) - k:]
-        gaps[s] = k
-    return train, val, {
-        "method": "blocks", "block_frames": gaps, "gap_frames": gaps,
-        "description": "the last block of each training sequence, after a gap of as many "
-                       "frames that neither set uses"}
+        try:
+            spans, gap = block_layout(len(idx), k, blocks)
+        except ConfigError as e:
+            raise ConfigError(f"training sequence {s}: {e}") from None
+        role = np.zeros(len(idx), np.int8)  # 0 train, 1 gap, 2 validation
+        for a, b in spans:
+            role[max(0, a - gap): min(len(idx), b + gap)] = 1
+        for a, b in spans:
+            role[a:b] = 2
+        train += [i for i, r in zip(idx, role) if r == 0]
+        val += [i for i, r in zip(idx, role) if r == 2]
+        layout[str(s)] = {"blocks": [[reader.frames[idx[a]].index, reader.frames[idx[b - 1]].index]
+                                     for a, b in spans],
+                          "block_frames": [b - a for a, b in spans], "gap_frames": gap}
+    info = {"method": "spread_blocks", "fraction": fraction, "sequences": layout,
+            "description": f"{blocks} blocks spread along each training sequence, each with a gap "
+                           "as long as the block on either side that neither set uses"}
+    if coverage:
+        info.update(coverage)
+        info["description"] += (f" (training sequence {seqs[-1]} does not cover the scene like the "
+                                "others, so it is not held out whole)")
+    return train, val, info
 
 
 def validation_split(reader: SevenScenesReader, val_split: str, fraction: float,

@@ -78,7 +78,7 @@ def test_train_outputs(run, scene):
     assert all(torch.isfinite(v).all() for v in model_from_checkpoint(ck).state_dict().values()
                if v.is_floating_point())
     assert cfg["val_split"] == "heldout" and cfg["model_selection_on_test"] is False
-    assert cfg["validation"]["method"] == "blocks" and cfg["pretrained_used"] == "random"
+    assert cfg["validation"]["method"] == "spread_blocks" and cfg["pretrained_used"] == "random"
 
 
 def test_resume_continues_with_optimiser_state(run, scene, tmp_path):
@@ -159,15 +159,16 @@ def test_init_fine_tunes_and_stores_new_normalization(run, tmp_path):
 
 
 def test_heldout_validation(scene, tmp_path):
-    """Two training sequences of 12: the last 3 of each validate, the 3 before them are a gap."""
+    """Two training sequences of 12: 3 one-frame blocks in each validate, with a one-frame gap
+    on either side (tests/fusionloc/test_splits.py has the split's properties)."""
     out = tmp_path / "ho"
     assert main(["train", "--data", str(scene), "--model", "pointnet_pose", "--epochs", "1",
                  "--val-split", "heldout", "--val-fraction", "0.25", "--out", str(out),
                  *TINY]) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert (cfg["train_frames"], cfg["val_frames"]) == (12, 6)
-    assert cfg["validation"]["method"] == "blocks"
-    assert cfg["validation"]["gap_frames"] == {"1": 3, "2": 3}
+    assert (cfg["train_frames"], cfg["val_frames"]) == (6, 6)
+    assert cfg["validation"]["method"] == "spread_blocks"
+    assert {s: v["gap_frames"] for s, v in cfg["validation"]["sequences"].items()} == {"1": 1, "2": 1}
 
 
 def test_protocol_runs_each_pair_once(tmp_path, capsys):

@@ -27,7 +27,6 @@ from fusionloc.models.backbones import PretrainedWeightsError, ResNetTrunk
 from fusionloc.models.checkpoint import load_checkpoint, save_checkpoint
 from fusionloc.models.pointnet2 import PointNetConfig
 from fusionloc.training.runlog import COLUMNS, MetricsLog
-from fusionloc.training.splits import split_heldout
 from fusionloc.training.train import TrainConfig, Trainer
 from tests.fusionloc import conftest
 
@@ -65,7 +64,7 @@ def _points_by_index(loader) -> dict[int, np.ndarray]:
 def test_cache_with_persistent_workers_draws_fresh_points_each_epoch(scene, tmp_path):
     """--cache --workers 2: the trainer's loader keeps its workers between epochs, and each
     epoch still samples other points (the epoch travels with the sampler's keys)."""
-    cfg = _tiny_config(scene, tmp_path / "run", workers=2)
+    cfg = _tiny_config(scene, tmp_path / "run", workers=2, batch_size=3)  # 18 frames: no partial batch
     cfg.data_config.cache = True
     tr = Trainer(cfg, torch.device("cpu")).build()
     assert tr.loader.persistent_workers and tr.loader.num_workers == 2
@@ -88,31 +87,6 @@ def test_cache_with_persistent_workers_draws_fresh_points_each_epoch(scene, tmp_
     ds.set_epoch(1)
     again = _points_by_index(plain)
     assert all(np.array_equal(first[i], again[i]) for i in first)
-
-
-def test_heldout_is_a_whole_sequence_with_three_or_more(tmp_path):
-    root = write_box_dataset(tmp_path / "three", train_sequences=3, frames=8)
-    reader = SevenScenesReader(root, "train")
-    train, val, info = split_heldout(reader, 0.1)
-    seq = np.array([f.sequence for f in reader.frames])
-    assert info["method"] == "sequence" and set(seq[val]) == {info["sequence"]}
-    assert info["sequence"] not in set(seq[train]) and len(train) + len(val) == len(reader)
-
-
-def test_heldout_blocks_keep_a_gap_from_every_training_frame(tmp_path):
-    root = write_box_dataset(tmp_path / "two", train_sequences=2, frames=40)
-    reader = SevenScenesReader(root, "train")
-    train, val, info = split_heldout(reader, 0.1)
-    assert info["method"] == "blocks" and set(info["gap_frames"].values()) == {4}
-    frames = reader.frames
-    for v in val:
-        nearest = min(abs(frames[v].index - frames[t].index) for t in train
-                      if frames[t].sequence == frames[v].sequence)
-        assert nearest > 4, (frames[v].name, nearest)
-    assert len(val) == 8 and len(train) == 64
-    short = write_box_dataset(tmp_path / "short", train_sequences=1, frames=2)
-    with pytest.raises(Exception, match="too few to hold out 1 with a gap of 1"):
-        split_heldout(SevenScenesReader(short, "train"), 0.1)
 
 
 def test_metrics_csv_has_one_header_and_the_plot_draws_validation(scene, tmp_path, monkeypatch):
