@@ -18,7 +18,6 @@ from torch.utils.data import DataLoader
 from fusionloc.commands.cli import main, numeric
 from fusionloc.data.dataset import DataConfig, worker_init
 from fusionloc.data.pointcloud import SamplingConfig
-from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import write_box_dataset
 from fusionloc.data.transforms import ImageConfig
 from fusionloc.evaluation import plots
