@@ -68,7 +68,10 @@ def network_ms(name: str, repeats: int) -> tuple[float, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", default=None, help="a 640x480 dataset (default: render room)")
+    ap.add_argument("--map", default=None, help="map mesh or point cloud (e.g. a twin from simloc reconstruct); "
+                                                "default: built from the training frames")
     ap.add_argument("--frames", type=int, default=40, help="test frames refined")
+    ap.add_argument("--skip-networks", action="store_true", help="time the ICP only")
     ap.add_argument("--offset", type=float, default=0.26, help="start this far (m) from the exact pose")
     ap.add_argument("--repeats", type=int, default=10, help="network forward passes timed")
     a = ap.parse_args()
@@ -88,7 +91,7 @@ def main() -> int:
     train = SevenScenesReader(data, "train", load_color=False)
     test = SevenScenesReader(data, "test", load_color=False, max_frames=a.frames)
     t0 = time.perf_counter()
-    pmap = PointMap.from_frames(train, cfg)
+    pmap = PointMap.from_file(a.map, cfg) if a.map else PointMap.from_frames(train, cfg)
     t_map = time.perf_counter() - t0
     rng = np.random.default_rng(0)
     wall, cpu, t_err, conv = [], [], [], []
@@ -103,12 +106,12 @@ def main() -> int:
         conv.append(r.converged)
     t_err, conv = np.array(t_err), np.array(conv)
     h, w = fr.depth.shape
-    print(f"map: {len(pmap)} points from {len(train)} training frames in {t_map:.1f} s ({pmap.source})")
+    print(f"map: {len(pmap)} points in {t_map:.1f} s ({pmap.source})")
     print(f"ICP, {len(test)} {w}x{h} test frames from {a.offset:g} m / 3 deg off: "
           f"{1e3 * np.median(cpu):.1f} ms CPU, {1e3 * np.median(wall):.1f} ms wall per frame (median); "
           f"converged {conv.mean():.0%}; within 5 cm {np.mean(t_err <= 0.05):.0%}; "
           f"median error of the converged {1e3 * np.median(t_err[conv]) if conv.any() else float('nan'):.1f} mm")
-    for name in ("pointnet_pose", "fusionloc"):
+    for name in () if a.skip_networks else ("pointnet_pose", "fusionloc"):
         mw, mc = network_ms(name, a.repeats)
         print(f"network {name} forward, batch 1, one thread: {mc:.1f} ms CPU, {mw:.1f} ms wall per frame")
     print(f"(1-min load average {os.getloadavg()[0]:.1f}; OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')})")

@@ -137,12 +137,13 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
     g.add_argument("--max-val-frames", type=POSITIVE, default=None,
                    help="use an evenly spaced subset of the validation frames")
     g.add_argument("--val-split", choices=["heldout", "test"], default="heldout",
-                   help="the frames that select best.pt: heldout (a whole training sequence "
-                        "when there are three or more, else the end block of each with a gap "
-                        "before it) or test (for reproducing papers; marked in config.json, "
-                        "metrics.json and the reports)")
+                   help="the frames that select best.pt: heldout (5 blocks spread along each "
+                        "training sequence, each with a gap on either side; with three or more, "
+                        "the last sequence whole if it covers the scene like the others) or test "
+                        "(for reproducing papers; marked in config.json, metrics.json and the "
+                        "reports)")
     g.add_argument("--val-fraction", type=numeric(float, 0, 1, True, True), default=0.1,
-                   help="share of each training sequence held out (with two or fewer)")
+                   help="share of each training sequence held out in spread blocks")
     g.add_argument("--val-every", type=POSITIVE, default=1, help="validate every N epochs")
     g = p.add_argument_group("run")
     g.add_argument("--device", default="cpu", help="cpu or cuda (AMP is used on CUDA)")

@@ -13,6 +13,7 @@ not, the refined pose is the regressed one (what a real system falls back to).
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -204,8 +205,11 @@ REFINED_COLUMNS = ["tx_refined", "ty_refined", "tz_refined", "qw_refined", "qx_r
 def refine_predictions(pmap: PointMap, reader, indices, T_pred: np.ndarray, progress: bool = False) -> dict:
     """Refine each predicted pose T_pred[k] (N, 4, 4) of frame reader[indices[k]].
 
-    Returns t_ref (N, 3), q_ref (N, 4), fitness (N,), rmse (N,), converged (N,) bool."""
-    out = {"t_ref": [], "q_ref": [], "fitness": [], "rmse": [], "converged": []}
+    Returns t_ref (N, 3), q_ref (N, 4), fitness (N,), rmse (N,), converged (N,) bool and
+    seconds (N,) and cpu_seconds (N,): the wall and CPU time (all threads of this process) of
+    the ICP alone (refine_pose), without reading the frame."""
+    out = {"t_ref": [], "q_ref": [], "fitness": [], "rmse": [], "converged": [], "seconds": [],
+           "cpu_seconds": []}
     it = range(len(indices))
     if progress:
         from tqdm import tqdm
@@ -213,7 +217,10 @@ def refine_predictions(pmap: PointMap, reader, indices, T_pred: np.ndarray, prog
         it = tqdm(it, desc="icp", unit="frame")
     for k in it:
         fr = reader.read(int(indices[k]))
+        t0, c0 = time.perf_counter(), time.process_time()
         r = refine_pose(pmap, fr.depth, reader.rig.depth, T_pred[k])
+        out["seconds"].append(time.perf_counter() - t0)
+        out["cpu_seconds"].append(time.process_time() - c0)
         t, q = pose_to_tq(r.T_world_cam)
         out["t_ref"].append(t)
         out["q_ref"].append(q)
@@ -276,6 +283,10 @@ def refine_eval(method: str, map_path: str | None, root: str | Path, reader, res
     summary = summarize_errors(t_err, r_err)
     metrics = {f"refined_{k}": v for k, v in summary.items() if k != "frames"}
     metrics["refine_converged"] = float(np.mean(r["converged"]))
+    # the ICP alone per frame (reading the frame and building the map not counted): wall time, and
+    # CPU time (on one thread, the time on one core however loaded the machine is)
+    metrics["refine_ms_per_frame"] = float(1e3 * np.mean(r["seconds"]))
+    metrics["refine_cpu_ms_per_frame"] = float(1e3 * np.mean(r["cpu_seconds"]))
     metrics.update(success_precision(t_err, r_err))
     metrics["refine"] = {"method": method, "map": pmap.source, "map_points": len(pmap), "init": init,
                          "fitness_threshold": cfg.fitness_min, "config": icp_config_dict(cfg),

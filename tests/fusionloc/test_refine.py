@@ -115,6 +115,7 @@ def test_eval_refine_icp_metrics_agree_with_predictions(small_dataset, tmp_path,
                 "refined_within_10cm_10deg", "refined_within_25cm_25deg", "refine_converged"):
         assert key in m, key
     assert m["refine"]["init"] == "pointnet_pose" and "train split" in m["refine"]["map"]
+    assert m["refine_ms_per_frame"] > 0 and m["refine_cpu_ms_per_frame"] > 0  # the ICP's own time per frame
     with open(ev / "predictions.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == m["frames"]

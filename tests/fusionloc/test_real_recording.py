@@ -1,0 +1,92 @@
+"""examples/real_recording.py and examples/selection_check.py on a tiny box recording: the stops
+of one run (budgets in the demo's optimisation steps), what each stop keeps and evaluates, that a
+rerun trains nothing, and that the tables are the seeds' statistics of the evaluations on disk."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fusionloc.data.testing import write_box_dataset
+from fusionloc.experiments.study_results import mean_ci
+from fusionloc.models.checkpoint import load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[2]
+pytestmark = pytest.mark.usefixtures("quiet")  # tests/fusionloc/conftest.py
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def rec():
+    return _load("real_recording")
+
+
+def test_stops_count_the_demo_steps(rec):
+    assert rec.demo_steps() == 30 * (600 // 32)
+    # 10 steps per epoch: 0.25x of 540 steps is 13.5 -> 14 epochs; two budgets on one epoch count once
+    assert rec.stops([0.25, 1, 1.001, 10], 10) == [(0.25, 14), (1, 54), (10, 540)]
+    with pytest.raises(SystemExit, match="positive multiples"):
+        rec.floats("0,1", "--budgets")
+
+
+@pytest.mark.slow  # trains and evaluates 2 seeds x 2 stops
+def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(rec, tmp_path):
+    data = write_box_dataset(tmp_path / "box", frames=40, seed=3)
+    out = tmp_path / "run"
+    argv = ["--data", str(data), "--out", str(out), "--models", "pointnet_pose", "--seeds", "0,1",
+            "--curve", "0.01,0.02", "--budgets", "0.02", "--icp-budgets", "", "--no-progress"]
+    assert rec.main(argv) == 0
+    rows = json.loads((out / "curve.json").read_text())["rows"]
+    per_epoch = json.loads((out / "curve.json").read_text())["meta"]["steps_per_epoch"]
+    assert [(r["seed"], r["epochs"]) for r in rows] == [(0, 3), (0, 5), (1, 3), (1, 5)]
+    for r in rows:
+        stop = Path(r["run"])
+        assert r["steps"] == r["epochs"] * per_epoch
+        assert int(load_checkpoint(stop / "last.pt")["epoch"]) + 1 == r["epochs"]  # this stop's own checkpoint
+        best = load_checkpoint(stop / "best.pt")
+        assert int(best["epoch"]) + 1 == r["best_epoch"] <= r["epochs"]
+        assert best["validation"]["method"] == "spread_blocks"
+        for sub, kind in (("eval_test_last", "last"), ("eval_test", "best")):
+            m = json.loads((stop / sub / "metrics.json").read_text())
+            assert m["split"] == "test" and m["median_translation_m"] == r[f"{kind}_median_translation_m"]
+    # the tables: mean and interval over the seeds of the rows at the budget
+    summary = json.loads((out / "results.json").read_text())["summary"]
+    (rec1,) = summary
+    m, h, n = mean_ci([r["best_median_translation_m"] for r in rows if r["epochs"] == 5])
+    assert (rec1["best_median_translation_m"], rec1["best_median_translation_m_ci95"], n) == (m, h, 2)
+    assert "| pointnet_pose | 0.02x" in (out / "results.md").read_text()
+    assert (out / "curve.png").stat().st_size > 0 and (out / "results.png").stat().st_size > 0
+    # a rerun: every stop is finished, nothing is trained or evaluated again
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")}
+    assert rec.main(argv) == 0
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")} == stamps
+
+
+@pytest.mark.slow  # trains 3 epochs and evaluates each
+def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
+    sel = _load("selection_check")
+    data = write_box_dataset(tmp_path / "box", frames=40, seed=5)
+    out = tmp_path / "sel"
+    assert sel.main(["--data", str(data), "--out", str(out), "--epochs", "3", "--seeds", "0",
+                     "--no-progress"]) == 0
+    (row,) = json.loads((out / "selection.json").read_text())["rows"]
+    run = out / "pointnet_pose" / "seed0"
+    test = {int(e): v["median_translation_m"] for e, v in row["test"].items()}
+    assert sorted(test) == [1, 2, 3]
+    for e in test:  # every epoch's own checkpoint, evaluated on the test split
+        assert int(load_checkpoint(run / f"epoch-{e:03d}.pt")["epoch"]) + 1 == e
+    val = {int(e): v for e, v in row["val_median_translation_m"].items()}
+    assert row["picked_epoch"] == min(val, key=val.get)  # picked on validation, not on test
+    assert row["ratio"] == pytest.approx(test[row["picked_epoch"]] / min(test.values()))
+    assert row["within_tolerance"] == (row["ratio"] <= 1.15)
+    assert np.isfinite(row["ratio"]) and row["ratio"] >= 1.0
