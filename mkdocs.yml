@@ -22,6 +22,7 @@ nav:
   - Training: training.md
   - Depth-quality study: study.md
   - Synthetic then real: synthetic-then-real.md
+  - A real recording: real-recording.md
   - Benchmarks: benchmarks.md
   - Development: development.md
   - Testing: testing.md
@@ -34,6 +35,7 @@ not_in_nav: |
   fusionloc/demo_report.md
   study/*.md
   twins/*.md
+  real/*.md
 
 validation:
   omitted_files: warn

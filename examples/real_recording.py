@@ -285,6 +285,7 @@ def plot_curve(rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     colours = dict(zip(models, ("tab:blue", "tab:orange", "tab:green", "tab:red")))
     for ax, (key, title, _) in zip(axes, METRICS[:2]):
+        top = max(max(r[f"last_{key}"], r[f"best_{key}"]) for r in rows)
         for model in models:
             for seed in sorted({r["seed"] for r in rows if r["model"] == model}):
                 sel = sorted((r for r in rows if r["model"] == model and r["seed"] == seed),
@@ -293,25 +294,43 @@ def plot_curve(rows: list[dict], path: Path) -> None:
                 ax.plot(x, [r[f"last_{key}"] for r in sel], "-", color=colours[model], lw=1, alpha=0.8,
                         label=f"{model} last.pt" if seed == min(r["seed"] for r in rows if r["model"] == model)
                         else None)
+                first = seed == min(r["seed"] for r in rows if r["model"] == model)
                 ax.plot(x, [r[f"best_{key}"] for r in sel], "x", color=colours[model], ms=6,
-                        label=f"{model} best.pt (held-out)" if seed == min(
-                            r["seed"] for r in rows if r["model"] == model) else None)
+                        label=f"{model} best.pt (held-out)" if first else None)
+                ve, vv = _validation_curve(Path(sel[-1]["run"]).parent, key)
+                per_epoch = sel[-1]["steps"] / sel[-1]["epochs"]
+                ax.plot(np.asarray(ve) * per_epoch, vv, "-.", color=colours[model], lw=0.8, alpha=0.7,
+                        label=f"{model} validation (held-out blocks)" if first else None)
+                top = max(top, *vv) if vv else top
         if key == "median_translation_m":
             floor = float(np.median([r["floor_mean_position_m"] for r in rows]))
             ax.axhline(floor, color="k", ls="--", lw=1, label=f"mean position ({floor:.2f} m)")
-            ax.set_ylim(0, 1.25 * max(floor, max(r[f"last_{key}"] for r in rows)))
-        else:
-            ax.set_ylim(0, 1.15 * max(max(r[f"last_{key}"] for r in rows), max(r[f"best_{key}"] for r in rows)))
+            top = max(top, floor)
+        ax.set_ylim(0, 1.08 * top)
         ax.axvline(demo_steps(), color="grey", ls=":", lw=1)
         ax.set_xscale("log")
+        ticks = sorted({r["steps"] for r in rows})
+        ax.set_xticks(ticks, [str(t) for t in ticks], fontsize=8)
+        ax.minorticks_off()
         ax.set_xlabel("optimisation steps (dotted: the demo's budget)")
-        ax.set_ylabel(f"test {title}")
+        ax.set_ylabel(title)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower left")
-    fig.suptitle("Real only: test error against optimisation steps (one line per seed)")
+    fig.suptitle("Real only: test error (last.pt, best.pt) and validation error against optimisation steps")
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)
+
+
+def _validation_curve(run: Path, key: str) -> tuple[list[int], list[float]]:
+    """(epochs, validation `key`) of a run's metrics.csv (validated epochs only)."""
+    epochs, vals = [], []
+    with open(run / "metrics.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            if r.get(f"val_{key}"):
+                epochs.append(int(r["epoch"]))
+                vals.append(float(r[f"val_{key}"]))
+    return epochs, vals
 
 
 def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
@@ -338,9 +357,14 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
         if key == "best_median_translation_m":
             floor = float(np.median([r["floor_mean_position_m"] for r in rows]))
             ax.axhline(floor, color="k", ls="--", lw=1, label=f"mean position ({floor:.2f} m)")
+            top = max([floor] + [x[key] for x in rows if x.get(key) is not None]
+                      + [r[key] + r[f"{key}_ci95"] for r in recs if np.isfinite(r[f"{key}_ci95"])])
+            ax.set_ylim(0, 1.25 * top)  # headroom: the legend sits above the floor
             ax.legend(fontsize=8, loc="upper right")
-        else:
-            ax.set_ylim(0, 1)
+        else:  # a share: the axis to 1, or to the top of a wider interval
+            ax.set_ylim(0, max([1.0] + [1.05 * (r[key] + r[f"{key}_ci95"]) for r in recs
+                                        if np.isfinite(r[f"{key}_ci95"])]))
+        ax.set_xlim(-0.7, len(recs) - 0.3)
         ax.set_xticks(range(len(recs)), labels, fontsize=8)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)

@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -85,7 +86,9 @@ def check_seed(data: Path, model: str, seed: int, run: Path, args) -> dict:
     picked = int(read_metrics_json(run / "best.json")["epoch"])
     best_e = min(test, key=lambda e: test[e]["median_translation_m"])
     ratio = test[picked]["median_translation_m"] / test[best_e]["median_translation_m"]
-    return {"model": model, "seed": seed, "picked_epoch": picked,
+    common = sorted(set(val) & set(test))
+    rho = float(spearmanr([val[e] for e in common], [test[e]["median_translation_m"] for e in common])[0])
+    return {"model": model, "seed": seed, "picked_epoch": picked, "val_test_spearman": rho,
             "picked_test_median_translation_m": test[picked]["median_translation_m"],
             "best_test_epoch": best_e, "best_test_median_translation_m": test[best_e]["median_translation_m"],
             "last_test_median_translation_m": test[args.epochs]["median_translation_m"],
@@ -107,14 +110,16 @@ def write_outputs(out: Path, rows: list[dict], args) -> None:
              f"epoch on: {v['description']}. Every epoch's checkpoint evaluated on the test split (for this "
              f"check only). Pass: best.pt within {100 * args.tolerance:.0f} % of the best of them.", "",
              "| seed | picked epoch | its test median (m) | best epoch on test | its test median (m) | "
-             "ratio | last.pt (m) | pass |", "|---|---|---|---|---|---|---|---|"]
+             "ratio | last.pt (m) | pass | rank correlation validation-test |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['picked_epoch']} | {r['picked_test_median_translation_m']:.3f} | "
                      f"{r['best_test_epoch']} | {r['best_test_median_translation_m']:.3f} | {r['ratio']:.3f} | "
-                     f"{r['last_test_median_translation_m']:.3f} | {'yes' if r['within_tolerance'] else 'no'} |")
+                     f"{r['last_test_median_translation_m']:.3f} | {'yes' if r['within_tolerance'] else 'no'} | "
+                     f"{r['val_test_spearman']:.2f} |")
     m, h, n = mean_ci([r["ratio"] for r in rows])
-    lines += ["", f"Ratio over the seeds: {m:.3f}" + (f" ± {h:.3f} (95 % interval, n = {n})" if np.isfinite(h) else ""),
-              f"; floor (mean training position) {rows[0]['test'][1]['floor_m']:.3f} m.", ""]
+    lines += ["", f"Ratio over the seeds: {m:.3f}" + (f" ± {h:.3f} (95 % interval, n = {n})" if np.isfinite(h) else "")
+              + f"; floor (mean training position) {rows[0]['test'][1]['floor_m']:.3f} m. Rank correlation: "
+              "Spearman's, over the epochs, between the validation and the test median translation.", ""]
     atomic_write_text(out / "selection.md", "\n".join(lines))
     plot(rows, out / "selection.png", args)
 

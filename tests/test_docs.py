@@ -12,7 +12,7 @@ import pytest
 from tests.conftest import ROOT
 
 PAGES = ["index", "getting-started", "rendering", "sensors", "scenes", "format", "fusionloc", "study",
-         "synthetic-then-real", "benchmarks", "development", "api/simloc", "api/fusionloc"]
+         "synthetic-then-real", "real-recording", "benchmarks", "development", "api/simloc", "api/fusionloc"]
 
 
 def test_mkdocs_build_strict(tmp_path):

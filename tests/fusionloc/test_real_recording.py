@@ -39,7 +39,6 @@ def test_stops_count_the_demo_steps(rec):
         rec.floats("0,1", "--budgets")
 
 
-@pytest.mark.slow  # trains and evaluates 2 seeds x 2 stops
 def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(rec, tmp_path):
     data = write_box_dataset(tmp_path / "box", frames=40, seed=3)
     out = tmp_path / "run"
@@ -72,7 +71,6 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")} == stamps
 
 
-@pytest.mark.slow  # trains 3 epochs and evaluates each
 def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
     sel = _load("selection_check")
     data = write_box_dataset(tmp_path / "box", frames=40, seed=5)
