@@ -29,6 +29,7 @@ nav:
   - Depth-quality study: study.md
   - Synthetic then real: synthetic-then-real.md
   - Real recordings: real-recordings.md
+  - A real recording: real-recording.md
   - Benchmarks: benchmarks.md
   - Development: development.md
   - Testing: testing.md
