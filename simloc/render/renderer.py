@@ -10,11 +10,15 @@ the same process, import torch first (triton's LLVM and Mesa's llvmpipe crashed 
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from simloc.geometry import opencv_to_opengl
 from simloc.render.gl import configure_gl, gl_error
 from simloc.scene.build import SceneGeometry, alpha_to_flags
+
+# the flag bits of every 8-bit alpha value: one table look-up per pixel instead of float arithmetic
+_ALPHA_FLAGS = alpha_to_flags(np.arange(256, dtype=np.uint8))
 
 
 def _disable_multisampling(pyrender, GL) -> None:
@@ -30,6 +34,24 @@ def _disable_multisampling(pyrender, GL) -> None:
 
     mod.glRenderbufferStorageMultisample = storage
     mod._simloc_no_msaa = True
+
+
+def linear_depth(buf, height: int, width: int, znear: float, zfar: float) -> np.ndarray:
+    """(H, W) float32 metres along the optical axis, 0 where nothing was hit, from a glReadPixels
+    GL_DEPTH_COMPONENT/GL_FLOAT buffer (rows bottom to top). The same float32 operations as
+    pyrender's `read_depth_buf`, so the same bits, on the whole image at once instead of through
+    boolean-mask indexing (about 3x faster)."""
+    f32 = np.float32
+    raw = cv2.flip(np.frombuffer(buf, np.float32).reshape(height, width), 0)
+    far = raw == f32(1.0)
+    ndc = raw  # 2 d - 1, then 2 n f / (f + n - ndc (f - n)), in place
+    ndc *= f32(2.0)
+    ndc -= f32(1.0)
+    ndc *= f32(zfar - znear)
+    np.subtract(f32(zfar + znear), ndc, out=ndc)
+    np.divide(f32(2.0 * znear * zfar), ndc, out=ndc)
+    np.copyto(ndc, f32(0.0), where=far)
+    return ndc
 
 
 class Renderer:
@@ -93,17 +115,18 @@ class Renderer:
                 rgba, depth = out
             else:
                 r._renderer.render(self.scene, flags)
-                depth = r._renderer.read_depth_buf()
-                if depth_only:
-                    return None, depth.astype(np.float32), None
                 GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, 0)
                 GL.glReadBuffer(GL.GL_FRONT)
+                buf = GL.glReadPixels(0, 0, self.width, self.height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+                depth = linear_depth(buf, self.height, self.width, self.znear, self.zfar)
+                if depth_only:
+                    return None, depth, None
                 buf = GL.glReadPixels(0, 0, self.width, self.height, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
-                rgba = np.frombuffer(buf, np.uint8).reshape(self.height, self.width, 4)[::-1]
+                rgba = cv2.flip(np.frombuffer(buf, np.uint8).reshape(self.height, self.width, 4), 0)  # GL rows run up
         finally:
             r._platform.make_uncurrent()
-        rgb = np.ascontiguousarray(rgba[..., :3])
-        return rgb, depth.astype(np.float32), alpha_to_flags(rgba[..., 3])
+        rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+        return rgb, depth.astype(np.float32, copy=False), cv2.LUT(cv2.extractChannel(rgba, 3), _ALPHA_FLAGS)
 
     def close(self) -> None:
         if getattr(self, "_r", None) is not None:

@@ -140,7 +140,7 @@ def add_sensor_noise(img: np.ndarray, shot, read, scale: float, rng: np.random.G
     b = np.frombuffer(rng.bytes(img.size), dtype=np.uint8).reshape(img.shape)
     idx = (img.astype(np.uint16) << 8) | b
     planes = cv2.split(idx)
-    return cv2.merge([tables[c][planes[c]] for c in range(3)])
+    return cv2.merge([np.take(tables[c], planes[c]) for c in range(3)])  # take: 2x faster than [] here
 
 
 # ---------------------------------------------------------------- the core
