@@ -3,6 +3,14 @@ for each model at 224 px (paper) and at a CPU-friendly size, the data loader's o
 samples/s, FusionLoc's step time relative to ResNet34 alone, and predict latency at batch 1.
 
     .venv/bin/python benchmarks/train.py [--data SCENE] [--batch 16] [--steps 5] [--quick]
+    .venv/bin/python benchmarks/train.py --demo-step [--repeats 3] [--threads 1]
+
+--demo-step: the training step of `fusionloc demo` (its recipe: ResNet18 at 64 px, 512 points,
+small PointNet++, batch 32, --cache, one loader worker) through the real Trainer.train_epoch on
+box-room frames of 160x120 (the demo's size), the current code against the same code with
+torch's default Adam (fusionloc.training.train.FUSED_ADAM = False, the implementation before),
+epochs alternating between the two so that both meet the same machine load; then a profile of
+the step by kind of work (torch.profiler, self CPU time).
 
 Step times are medians over --steps steps; FusionLoc's ratio to its ResNet alone is the median
 over --steps pairs of steps run back to back.
@@ -139,6 +147,126 @@ def predict_latency(model, cfg: ModelConfig, S: int, N: int, repeat: int = 5) ->
         return (time.perf_counter() - t) / repeat
 
 
+PROFILE_KINDS = (  # torch.profiler op names -> what they are, for the --demo-step breakdown
+    ("convolution (ResNet)", ("conv", "mkldnn")),
+    ("batch norm", ("batch_norm",)),
+    ("matrix products (PointNet MLPs, FC layers, attention, distances)", ("aten::mm", "aten::addmm", "aten::bmm",
+                                                                           "aten::baddbmm", "aten::linear")),
+    ("pooling and max (ResNet max-pool, PointNet max over neighbours)", ("max", "pool")),
+    ("gathers, scatters, top-k, where (grouping, ball query)", ("gather", "scatter", "topk", "where", "index")),
+    ("ReLU", ("relu", "threshold", "clamp")),
+)
+PHASES = ("next batch from the loader", "to device", "zero_grad", "forward + loss", "backward", "Adam step")
+
+
+def demo_trainers(root: Path, out: Path):
+    """Two Trainers of the demo recipe on `root`, the same seed: (default Adam, current code)."""
+    from fusionloc.experiments.demo import DemoConfig, demo_train_config
+    from fusionloc.training import train as train_mod
+
+    trainers = []
+    for fused in (False, True):
+        train_mod.FUSED_ADAM = fused
+        cfg = demo_train_config(DemoConfig(progress=False))
+        cfg.data, cfg.model, cfg.out, cfg.force = str(root), "fusionloc", str(out / str(fused)), True
+        cfg.val_every = 10**6  # no validation: the training step only
+        tr = train_mod.Trainer(cfg, torch.device("cpu")).build()
+        tr.train_epoch(0)  # fills the frame cache of the loader's worker
+        trainers.append(tr)
+    train_mod.FUSED_ADAM = True
+    return trainers
+
+
+def step_phases(tr, steps: int) -> dict[str, tuple[float, float]]:
+    """(wall ms, CPU ms) per step of each phase of Trainer.train_epoch's loop, over `steps` steps."""
+    from fusionloc.training.train import to_device
+
+    acc = {k: [0.0, 0.0] for k in PHASES}
+    it = iter(tr.loader)
+
+    def lap(phase, t, c):
+        acc[phase][0] += time.perf_counter() - t
+        acc[phase][1] += time.process_time() - c
+        return time.perf_counter(), time.process_time()
+
+    for _ in range(steps):
+        t, c = time.perf_counter(), time.process_time()
+        b = next(it)
+        t, c = lap("next batch from the loader", t, c)
+        x = to_device(b, tr.device, tr.model.inputs)
+        t, c = lap("to device", t, c)
+        tr.opt.zero_grad(set_to_none=True)
+        t, c = lap("zero_grad", t, c)
+        loss = tr.module(x)
+        loss.item()
+        t, c = lap("forward + loss", t, c)
+        loss.backward()
+        t, c = lap("backward", t, c)
+        tr.opt.step()
+        lap("Adam step", t, c)
+    return {k: (v[0] / steps * 1e3, v[1] / steps * 1e3) for k, v in acc.items()}
+
+
+def op_kinds(tr, steps: int = 3) -> list[tuple[str, float]]:
+    """Self CPU ms per step of forward + backward by kind of operation (PROFILE_KINDS)."""
+    import torch.profiler as tp
+
+    from fusionloc.training.train import to_device
+
+    batches = [to_device(b, tr.device, tr.model.inputs) for _, b in zip(range(steps), tr.loader)]
+    with tp.profile(activities=[tp.ProfilerActivity.CPU]) as prof:
+        for x in batches:
+            tr.opt.zero_grad(set_to_none=True)
+            tr.module(x).backward()
+    totals = {k: 0.0 for k, _ in PROFILE_KINDS}
+    totals["other elementwise and bookkeeping"] = 0.0
+    for ev in prof.key_averages():
+        kind = next((k for k, keys in PROFILE_KINDS if any(key.lower() in ev.key.lower() for key in keys)),
+                    "other elementwise and bookkeeping")
+        totals[kind] += ev.self_cpu_time_total / 1e3 / len(batches)
+    return sorted(totals.items(), key=lambda kv: -kv[1])
+
+
+def demo_step(a) -> None:
+    torch.set_num_threads(a.threads)
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {os.getloadavg()[0]:.1f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(a.data) if a.data else write_box_dataset(
+            Path(tmp) / "box", train_sequences=2, test_sequences=1, frames=160, width=160, height=120)
+        old, new = demo_trainers(root, Path(tmp) / "runs")
+        print(f"{len(new.train_ds)} training frames, batch {new.cfg.batch_size}, {new.cfg.workers} loader worker, "
+              f"cache {new.cfg.data_config.cache}")
+        rows = []
+        for r in range(a.repeats):
+            pair = []
+            for tr in (old, new):
+                c = time.process_time()
+                row = tr.train_epoch(1 + r)
+                pair.append((row["train_samples_per_s"], row["train_steps"] * tr.cfg.batch_size /
+                             max(time.process_time() - c, 1e-9)))
+            rows.append(pair)
+            print(f"run {r + 1}: default Adam {pair[0][0]:.1f} samples/s, fused Adam {pair[1][0]:.1f} samples/s "
+                  f"(wall clock; {pair[1][0] / pair[0][0]:.2f}x), per CPU second of the main process "
+                  f"{pair[0][1]:.1f} and {pair[1][1]:.1f} ({pair[1][1] / pair[0][1]:.2f}x)")
+        wall = np.median([p[1][0] / p[0][0] for p in rows])
+        cpu = np.median([p[1][1] / p[0][1] for p in rows])
+        print(f"\nmedian of {a.repeats} pairs: {wall:.2f}x samples/s wall clock, {cpu:.2f}x per CPU second; "
+              f"load average at the end {os.getloadavg()[0]:.1f}")
+        phases = {label: step_phases(tr, 2 * a.repeats) for label, tr in (("before", old), ("after", new))}
+        print(f"\nwhere a step goes (ms per step of {new.cfg.batch_size}, mean over {2 * a.repeats} "
+              "steps)\n\n| phase | before wall | before CPU | after wall | after CPU |\n|---|---|---|---|---|")
+        for k in PHASES:
+            (bw, bc), (aw, ac) = phases["before"][k], phases["after"][k]
+            print(f"| {k} | {bw:.1f} | {bc:.1f} | {aw:.1f} | {ac:.1f} |")
+        kinds = op_kinds(new)
+        total = sum(v for _, v in kinds)
+        print(f"\nforward + backward by kind of operation (after): {total:.0f} ms of self CPU time per step "
+              "(torch.profiler, 3 steps; the profiler's own overhead included)\n\n| kind | ms per step | share |"
+              "\n|---|---|---|")
+        for k, v in kinds:
+            print(f"| {k} | {v:.0f} | {v / total * 100:.0f} % |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--data", default=None)
@@ -146,7 +274,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="CPU-friendly size only")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--demo-step", action="store_true", help="the demo recipe's training step, before and after")
+    ap.add_argument("--repeats", type=int, default=3, help="--demo-step: pairs of epochs")
+    ap.add_argument("--threads", type=int, default=torch.get_num_threads(), help="--demo-step: torch threads")
     a = ap.parse_args()
+    if a.demo_step:
+        demo_step(a)
+        return
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch {a.batch}")
     configs = [("cpu-friendly: resnet18, 64 px, 512 points, small PointNet++", 64, 512,
                 ModelConfig(backbone="resnet18", pretrained="none", feat_dim=512, fusion_dim=512,

@@ -88,6 +88,28 @@ class TrainConfig:
         return d
 
 
+FUSED_ADAM = True  # False: torch's default implementation (one parameter at a time on the CPU), for comparison
+
+
+def adam_implementation(params) -> dict:
+    """Adam's `fused` / `foreach` options for these parameters. The fused kernel does the whole
+    update in one pass per parameter: on the CPU at the demo recipe (ResNet18 + PointNet++, 12.6 M
+    parameters) 18 ms a step against 93 ms for the default one-tensor-at-a-time loop, whose
+    dozen elementwise operations per parameter read and write every state tensor again and again.
+    The arithmetic is Adam's; the results agree to float32 rounding (tests/fusionloc/test_train_speed.py)."""
+    devices = {p.device.type for p in params}
+    if FUSED_ADAM and devices <= {"cpu", "cuda"} and all(p.dtype.is_floating_point for p in params):
+        return {"fused": True, "foreach": None}
+    return {"fused": None, "foreach": None}
+
+
+def make_adam(params, lr: float, weight_decay: float) -> torch.optim.Adam:
+    """torch.optim.Adam (L2 weight decay, as the paper's recipe) with the fastest implementation
+    the parameters' device has."""
+    params = list(params)
+    return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, **adam_implementation(params))
+
+
 def to_device(batch: dict, device: torch.device, inputs) -> dict:
     return {k: batch[k].to(device, non_blocking=True) for k in (*inputs, "target")}
 
@@ -217,7 +239,7 @@ class Trainer:
     def _build_optimiser(self) -> None:
         cfg = self.cfg
         params = list(self.model.parameters()) + list(self.crit.parameters())
-        self.opt = torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.opt = make_adam(params, cfg.lr, cfg.weight_decay)
         if cfg.lr_schedule == "cosine":
             self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=max(cfg.epochs, 1))
         elif cfg.lr_schedule == "constant":
@@ -228,7 +250,9 @@ class Trainer:
         ck = self.resume_ckpt
         if ck:
             self.crit.load_state_dict(ck["loss_state"])
-            self.opt.load_state_dict(ck["optimizer"])
+            self.opt.load_state_dict(ck["optimizer"])  # a checkpoint's own implementation choice...
+            for group in self.opt.param_groups:  # ...gives way to this run's (the same update)
+                group.update(adam_implementation(params))
             self.sched.load_state_dict(ck["scheduler"])
             if ck.get("scaler"):
                 self.scaler.load_state_dict(ck["scaler"])
