@@ -236,6 +236,15 @@ def _shadows_from_inv(inv: np.ndarray, fb: float) -> np.ndarray:
     return out
 
 
+def _inverse_depth(z: np.ndarray) -> np.ndarray:
+    """1 / z where z > 0, else 0; z: float32 >= 0 without NaN. The same bits as a masked divide
+    (np.divide(..., where=z > 0)) at about half its cost: numpy's masked loops are not vectorised."""
+    with np.errstate(divide="ignore"):
+        inv = np.divide(np.float32(1.0), z)
+    np.copyto(inv, np.float32(0.0), where=z == 0)
+    return inv
+
+
 # ---------------------------------------------------------------- the core
 
 def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, each pinned by a test)
@@ -295,7 +304,7 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
         theta = np.arccos(np.maximum(cos_c, f32(np.cos(np.radians(85.0)))))
         tan_like = theta / (f32(np.pi / 2) - theta)  # theta / (pi/2 - theta)
 
-        inv = np.divide(f32(1.0), z, out=np.zeros_like(z), where=z > 0)
+        inv = _inverse_depth(z)
         if lateral:  # shift where each pixel samples the scene
             sig = f32(s) * (f32(p.lateral_sigma_px) + f32(p.lateral_angle_coef) * tan_like)
             sig *= f32(_mean_gain(c))  # upsampling loses variance: restored on average

@@ -121,3 +121,26 @@ def test_colour_noise_lookup_is_the_plain_table_lookup():
     ref = np.stack([tables[c][(img[..., c].astype(np.int64) << 8) | b[..., c]] for c in range(3)], axis=-1)
     np.testing.assert_array_equal(out, ref)
     assert (out != img).mean() > 0.3  # noise was added
+
+
+def test_inverse_depth_is_the_masked_divide():
+    from simloc.sensors.kinect_v1 import _inverse_depth
+
+    rng = np.random.default_rng(3)
+    z = (rng.random((60, 80)) * 5).astype(np.float32)
+    z[rng.random(z.shape) < 0.3] = 0.0
+    z[0, :4] = [np.float32(-0.0), np.finfo(np.float32).tiny, 1e-45, np.finfo(np.float32).max]
+    ref = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=z > 0)
+    assert _inverse_depth(z).tobytes() == ref.tobytes()
+
+
+def test_ideal_sensor_is_the_plain_range_mask():
+    from simloc.sensors.ideal import IdealSensor
+
+    rng = np.random.default_rng(4)
+    d = (rng.random((60, 80)) * 6).astype(np.float32)
+    d[0, :5] = [0.0, 0.8, 4.0, np.nextafter(np.float32(0.8), np.float32(0)), np.nan]
+    ref = d.copy()
+    ref[(d < 0.8) | (d > 4.0)] = 0.0
+    out = IdealSensor().depth(d, None, None)
+    assert out.dtype == np.float32 and out.tobytes() == ref.tobytes()
