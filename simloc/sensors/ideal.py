@@ -25,4 +25,6 @@ class IdealSensor(SensorModel):
 
     def depth(self, depth_m: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
         d = np.asarray(depth_m, dtype=np.float32)
-        return np.where((d < self.min_depth) | (d > self.max_depth), np.float32(0.0), d)
+        out = d.copy()
+        out[(d < self.min_depth) | (d > self.max_depth)] = 0.0
+        return out
