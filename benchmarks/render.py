@@ -212,8 +212,8 @@ def main():
           f"load average at start {os.getloadavg()[0]:.1f}")
     if args.stages:
         runs = {lab: [] for lab in trees}
-        for _ in range(args.repeats):
-            for lab, tree in trees.items():
+        for r in range(args.repeats):
+            for lab, tree in (list(trees.items()) if r % 2 == 0 else list(trees.items())[::-1]):
                 runs[lab].append(time_stages(args.stages, args.sensor, tree))
         print_stages(runs, args.stages, args.sensor)
     if args.skip_raster:
@@ -240,8 +240,8 @@ def main():
 
 def end_to_end(trees: dict, args) -> None:
     runs = {lab: [] for lab in trees}
-    for _ in range(args.repeats):
-        for lab, tree in trees.items():
+    for r in range(args.repeats):  # order A B, then B A: a load that drifts favours neither
+        for lab, tree in (list(trees.items()) if r % 2 == 0 else list(trees.items())[::-1]):
             runs[lab].append(time_end_to_end(args.e2e_frames, args.sensor, tree))
     for lab, r in runs.items():
         s = statistics.median(r)
