@@ -44,8 +44,9 @@ def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], in
 
     k validation frames in min(blocks, k) blocks of about k / blocks frames, block j centred
     in the j-th of as many equal stretches of the sequence; gap = the longest block's length,
-    left out on each side of every block (where that side has frames). Raises ConfigError when
-    no training frame would be left."""
+    left out on each side of every block (where that side has frames). A sequence too short for
+    that (a few frames) gets one block at its end with one gap before it. Raises ConfigError when
+    no training frame would be left even so."""
     nb = max(1, min(blocks, k))
     sizes = [k // nb + (1 if j < k % nb else 0) for j in range(nb)]
     gap = max(sizes)
@@ -58,6 +59,9 @@ def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], in
     for a, b in out:
         used[max(0, a - gap): min(n, b + gap)] = True
     overlap = any(out[j][1] + gap > out[j + 1][0] - gap for j in range(len(out) - 1))
+    if (overlap or used.all()) and n - 2 * k >= 1:
+        # too short to spread: one block at the end, its gap on the one side that has frames
+        return [(n - k, n)], k
     if overlap or used.all():
         raise ConfigError(
             f"a training sequence of {n} frames is too short to hold out {k} frames in {nb} "

@@ -49,9 +49,9 @@ def _run_two(scene: Path, out: Path, tmp: Path, timeout: float = 240) -> list[di
 
 @pytest.fixture(scope="module")
 def small_scene(tmp_path_factory):
-    # 2 training sequences of 6: 4 + 4 training frames after the held-out blocks and gaps, so
+    # 2 training sequences of 7: 4 + 4 training frames after the held-out block and its gaps, so
     # each of 2 ranks holds 4 < batch size 8 (such a rank used to train 0 steps)
-    return write_box_dataset(tmp_path_factory.mktemp("ddp") / "box", frames=6, seed=5)
+    return write_box_dataset(tmp_path_factory.mktemp("ddp") / "box", frames=7, seed=5)
 
 
 def test_ddp_ranks_train_agree_and_validate_sharded(small_scene, tmp_path):
