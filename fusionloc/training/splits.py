@@ -39,15 +39,9 @@ def evenly_spaced(indices: list[int], limit: int | None) -> list[int]:
     return [indices[i] for i in sel]
 
 
-def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], int]:
-    """Validation blocks over positions 0..n-1 of one sequence: ([(start, stop), ...], gap).
-
-    k validation frames in min(blocks, k) blocks of about k / blocks frames, block j centred
-    in the j-th of as many equal stretches of the sequence; gap = the longest block's length,
-    left out on each side of every block (where that side has frames). A sequence too short for
-    that (a few frames) gets one block at its end with one gap before it. Raises ConfigError when
-    no training frame would be left even so."""
-    nb = max(1, min(blocks, k))
+def _centred_blocks(n: int, k: int, nb: int) -> tuple[list[tuple[int, int]], int] | None:
+    """k frames in nb blocks, block j centred in the j-th of nb equal stretches, with a gap of
+    the longest block's length on each side; None when gaps overlap or no training frame is left."""
     sizes = [k // nb + (1 if j < k % nb else 0) for j in range(nb)]
     gap = max(sizes)
     out = []
@@ -59,15 +53,27 @@ def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], in
     for a, b in out:
         used[max(0, a - gap): min(n, b + gap)] = True
     overlap = any(out[j][1] + gap > out[j + 1][0] - gap for j in range(len(out) - 1))
-    if (overlap or used.all()) and n - 2 * k >= 1:
-        # too short to spread: one block at the end, its gap on the one side that has frames
+    return None if overlap or used.all() else (out, gap)
+
+
+def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], int]:
+    """Validation blocks over positions 0..n-1 of one sequence: ([(start, stop), ...], gap).
+
+    k validation frames in min(blocks, k) blocks of about k / blocks frames, block j centred
+    in the j-th of as many equal stretches of the sequence; gap = the longest block's length,
+    left out on each side of every block (where that side has frames). A sequence too short for
+    that many blocks gets fewer; one too short to centre even one block (a few frames) gets one
+    block at its end with one gap before it. Raises ConfigError when no training frame would be
+    left even so."""
+    for nb in range(max(1, min(blocks, k)), 0, -1):
+        layout = _centred_blocks(n, k, nb)
+        if layout is not None:
+            return layout
+    if n - 2 * k >= 1:
         return [(n - k, n)], k
-    if overlap or used.all():
-        raise ConfigError(
-            f"a training sequence of {n} frames is too short to hold out {k} frames in {nb} "
-            f"block(s) with a gap of {gap} frames on each side; use a smaller --val-fraction, "
-            "--val-split test or more frames")
-    return out, gap
+    raise ConfigError(
+        f"a training sequence of {n} frames is too short to hold out {k} frames with a gap of "
+        f"{k} frames before them; use a smaller --val-fraction, --val-split test or more frames")
 
 
 def _axes(poses: np.ndarray) -> np.ndarray:

@@ -276,7 +276,7 @@ def _shadows_from_inv(inv: np.ndarray, fb: float) -> np.ndarray:
 def _inverse_depth(z: np.ndarray) -> np.ndarray:
     """1 / z where z > 0, else 0; z: float32 >= 0 without NaN. The same bits as a masked divide
     (np.divide(..., where=z > 0)) at about half its cost: numpy's masked loops are not vectorised."""
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # z = 0 is masked below; a subnormal z gives inf, as before
         inv = np.divide(np.float32(1.0), z)
     np.copyto(inv, np.float32(0.0), where=z == 0)
     return inv

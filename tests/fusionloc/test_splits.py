@@ -97,8 +97,25 @@ def test_split_is_deterministic():
 def test_too_short_a_sequence_fails_clearly():
     with pytest.raises(ConfigError, match="training sequence 1: a training sequence of 2 frames is too short"):
         split_heldout(_reader(_tours([2])), 0.1)
-    with pytest.raises(ConfigError, match="too short to hold out 5 frames in 5 block"):
-        block_layout(14, 5, 5)
+    with pytest.raises(ConfigError, match="too short to hold out 2 frames"):
+        block_layout(3, 2, 5)
+
+
+def test_short_sequences_get_fewer_blocks_then_one_end_block():
+    """Where five spread blocks do not fit, fewer do; where no centred block fits, one block at
+    the end with one gap before it (the validation frames are never next to a training frame)."""
+    for n, k in [(14, 5), (7, 1), (3, 1), (30, 9)]:
+        spans, gap = block_layout(n, k, 5)
+        role = np.zeros(n, int)
+        for a, b in spans:
+            role[max(0, a - gap): min(n, b + gap)] = 1
+        for a, b in spans:
+            role[a:b] = 2
+        assert (role == 2).sum() == k and (role == 0).any(), (n, k, spans, gap)
+        for i in np.flatnonzero(role == 2):  # no training frame within the gap of a validation frame
+            assert not (role[max(0, i - gap): i + gap + 1] == 0).any(), (n, k, spans)
+    assert len(block_layout(14, 5, 5)[0]) < 5  # five did not fit
+    assert block_layout(3, 1, 5) == ([(2, 3)], 1)  # the end block
     with pytest.raises(ConfigError, match="val_fraction must be in"):
         split_heldout(_reader(_tours([50])), 1.0)
 
