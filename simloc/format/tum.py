@@ -72,7 +72,10 @@ def parse_tum(text: str, source: str = "<tum>") -> tuple[np.ndarray, np.ndarray]
         except ValueError:
             raise DatasetFormatError(f"{source}:{n}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
                                      f"got {line[:80]!r}") from None
-        if len(vals) != 8 or not np.all(np.isfinite(vals)) or np.linalg.norm(vals[4:]) < 1e-9:
+        if len(vals) != 8:
+            raise DatasetFormatError(f"{source}:{n}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
+                                     f"got {len(vals)}")
+        if not np.all(np.isfinite(vals)) or np.linalg.norm(vals[4:]) < 1e-9:
             raise DatasetFormatError(f"{source}:{n}: expected 8 finite numbers 'timestamp tx ty tz qx qy qz qw' "
                                      f"with a non-zero quaternion, got {line[:80]!r}")
         rows.append(vals)

@@ -28,8 +28,9 @@ from simloc.format import (
     read_split,
     sequence_dir_name,
     sequence_numbers,
+    tum,
 )
-from simloc.geometry import axis_angle_to_rotation, quaternion_to_rotation, rotation_to_quaternion
+from simloc.geometry import axis_angle_to_rotation
 from simloc.render.trajectory import SequencePlan
 
 
@@ -70,48 +71,26 @@ def read_sevenscenes_sequence(folder: str | Path) -> Trajectory:
 
 
 def read_tum(path: str | Path) -> Trajectory:
-    """A TUM trajectory file: `timestamp tx ty tz qx qy qz qw` per line (camera-to-world)."""
+    """A TUM trajectory file: `timestamp tx ty tz qx qy qz qw` per line (camera-to-world),
+    parsed by `simloc.format.tum.parse_tum`."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise TrajectoryError(f"{path}: cannot read trajectory file ({e})") from None
-    rows = []
-    for n, line in enumerate(text.splitlines(), 1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        tok = line.replace(",", " ").split()
-        try:
-            vals = [float(t) for t in tok]
-        except ValueError:
-            raise TrajectoryError(f"{path}:{n}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
-                                  f"got {line[:80]!r}") from None
-        if len(vals) != 8:
-            raise TrajectoryError(f"{path}:{n}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', "
-                                  f"got {len(vals)}")
-        if not np.all(np.isfinite(vals)) or np.linalg.norm(vals[4:]) < 1e-9:
-            raise TrajectoryError(f"{path}:{n}: non-finite values or a zero quaternion")
-        rows.append(vals)
-    if not rows:
-        raise TrajectoryError(f"{path}: no poses in the trajectory file")
-    a = np.asarray(rows, np.float64)
-    q_wxyz = np.concatenate([a[:, 7:8], a[:, 4:7]], axis=1)
-    T = np.tile(np.eye(4), (len(a), 1, 1))
-    T[:, :3, :3] = quaternion_to_rotation(q_wxyz)
-    T[:, :3, 3] = a[:, 1:4]
-    return Trajectory(T, a[:, 0], str(path))
+    try:
+        timestamps, T = tum.parse_tum(text, str(path))
+    except DatasetFormatError as e:
+        raise TrajectoryError(str(e)) from None
+    return Trajectory(T, timestamps, str(path))
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
-    """Write poses as a TUM trajectory file (timestamps at 30 frames/s when not given)."""
+    """Write poses as a TUM trajectory file (timestamps at 30 frames/s when not given), atomically
+    through `simloc.format.tum.write_tum`."""
     T = np.asarray(traj.T_world_cam, np.float64)
     ts = traj.timestamps if traj.timestamps is not None else np.arange(len(T)) / 30.0
-    q = rotation_to_quaternion(T[:, :3, :3])  # w, x, y, z
-    lines = ["# timestamp tx ty tz qx qy qz qw"]
-    for t, Ti, qi in zip(ts, T, q):
-        lines.append(" ".join(f"{v:.9f}" for v in (t, *Ti[:3, 3], qi[1], qi[2], qi[3], qi[0])))
-    Path(path).write_text("\n".join(lines) + "\n")
+    tum.write_tum(path, ts, T)
 
 
 def read_colmap(path: str | Path) -> Trajectory:
