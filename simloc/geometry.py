@@ -68,6 +68,13 @@ def check_rigid(T: np.ndarray, tol: float = 1e-4, what: str = "pose") -> np.ndar
     return T
 
 
+def optical_axes(T_world_cam: np.ndarray) -> np.ndarray:
+    """Unit viewing directions (N, 3) (the camera's +z axis in the world) of (N, 4, 4) T_world_cam
+    poses, normalised: tracked rotations are orthonormal only to about 3e-4."""
+    z = np.asarray(T_world_cam)[:, :3, 2]
+    return z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
+
+
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0), roll: float = 0.0) -> np.ndarray:
     """OpenCV camera-to-world pose at `eye` whose optical axis (+z) points at `target`.
 

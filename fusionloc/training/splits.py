@@ -22,6 +22,7 @@ import numpy as np
 
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError
+from simloc.geometry import optical_axes
 
 VAL_SPLITS = ("heldout", "test")
 VAL_BLOCKS = 5  # validation blocks per training sequence
@@ -76,13 +77,6 @@ def block_layout(n: int, k: int, blocks: int) -> tuple[list[tuple[int, int]], in
         f"{k} frames before them; use a smaller --val-fraction, --val-split test or more frames")
 
 
-def _axes(poses: np.ndarray) -> np.ndarray:
-    """Unit optical axes (N, 3) of T_world_cam poses (normalised: tracked rotations are not
-    exactly orthonormal)."""
-    z = poses[:, :3, 2]
-    return z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
-
-
 def covered_share(poses_a: np.ndarray, poses_b: np.ndarray, radius_m: float = COVER_RADIUS_M,
                   angle_deg: float = COVER_ANGLE_DEG) -> float:
     """Share of the poses `poses_a` (N, 4, 4) that have a pose of `poses_b` within radius_m
@@ -90,7 +84,7 @@ def covered_share(poses_a: np.ndarray, poses_b: np.ndarray, radius_m: float = CO
     if len(poses_a) == 0 or len(poses_b) == 0:
         return 0.0
     ta, tb = poses_a[:, :3, 3], poses_b[:, :3, 3]
-    za, zb = _axes(poses_a), _axes(poses_b)
+    za, zb = optical_axes(poses_a), optical_axes(poses_b)
     cos_min = math.cos(math.radians(angle_deg))
     hit = np.zeros(len(ta), bool)
     for s in range(0, len(ta), 256):

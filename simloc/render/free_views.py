@@ -41,7 +41,7 @@ from simloc.format import (
     sequence_dir_name,
 )
 from simloc.format.progress import progress as show_progress
-from simloc.geometry import look_at
+from simloc.geometry import look_at, optical_axes
 
 VOLUME_MARGIN = 0.5  # metres added to the recorded camera centres' horizontal bounds
 TARGET_RANGE = (0.8, 3.5)  # metres from the camera to the surface point it looks at (Kinect v1's range)
@@ -57,8 +57,7 @@ MAX_PASSES = 20  # walks through the free centres (more views than free voxels r
 def pose_distance(T_a: np.ndarray, T_b: np.ndarray) -> np.ndarray:
     """(A, 4, 4) x (B, 4, 4) -> (A, B): metres between camera centres + 1 m per 30 deg between view
     directions (optical axes, normalised: recorded rotations are orthonormal only to about 3e-4)."""
-    za = T_a[:, :3, 2] / np.linalg.norm(T_a[:, :3, 2], axis=1, keepdims=True)
-    zb = T_b[:, :3, 2] / np.linalg.norm(T_b[:, :3, 2], axis=1, keepdims=True)
+    za, zb = optical_axes(T_a), optical_axes(T_b)
     ang = np.degrees(np.arccos(np.clip(za @ zb.T, -1.0, 1.0)))
     dt = np.linalg.norm(T_a[:, None, :3, 3] - T_b[None, :, :3, 3], axis=2)
     return dt + METRES_PER_30_DEG * ang / 30.0

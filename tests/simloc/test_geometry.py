@@ -12,6 +12,7 @@ from simloc.geometry import (
     look_at,
     opencv_to_opengl,
     opengl_to_opencv,
+    optical_axes,
     quaternion_to_rotation,
     rotation_to_quaternion,
 )
@@ -91,6 +92,15 @@ def test_look_at_points_optical_axis_at_target_with_image_down_towards_floor():
     np.testing.assert_allclose(T[:3, 2], z, atol=1e-12)
     assert T[2, 1] < 0  # image y (down) has a negative world-z component
     assert abs(T[2, 0]) < 1e-12  # no roll: image x is horizontal
+
+
+def test_optical_axes_point_at_the_target_and_are_unit_even_for_a_scaled_rotation():
+    rng = np.random.default_rng(3)
+    eyes, targets = rng.normal(size=(6, 3)), rng.normal(size=(6, 3)) + 5.0
+    T = np.stack([look_at(e, t) for e, t in zip(eyes, targets)])
+    T[:, :3, :3] *= 1.0 + 3e-4  # a tracked rotation, orthonormal only to ~3e-4
+    z = (targets - eyes) / np.linalg.norm(targets - eyes, axis=1, keepdims=True)
+    np.testing.assert_allclose(optical_axes(T), z, atol=1e-12)
 
 
 def test_quaternion_round_trip_and_hemisphere():
