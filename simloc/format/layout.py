@@ -115,7 +115,16 @@ def split_sequences(root: str | Path, split: str) -> list[int]:
     """Sequence numbers of `split` ('train', 'test' or 'all' = both) of a scene folder."""
     root = Path(root)
     if split == "all":
-        return sorted(set(split_sequences(root, "train")) | set(split_sequences(root, "test")))
+        # a dataset may hold one split only (a replayed trajectory is all test): 'all' is the union of
+        # the split files that list a sequence, and fails only where neither does
+        seqs = set()
+        for name in SPLIT_FILES:
+            path = root / SPLIT_FILES[name]
+            if path.is_file() and path.read_text(encoding="utf-8").strip():
+                seqs |= set(split_sequences(root, name))
+        if not seqs:
+            raise DatasetFormatError(f"{root}: neither {' nor '.join(SPLIT_FILES.values())} lists a sequence")
+        return sorted(seqs)
     if split not in SPLIT_FILES:
         raise DatasetFormatError(f"unknown split {split!r}; expected one of train, test, all")
     path = root / SPLIT_FILES[split]

@@ -188,6 +188,20 @@ def test_split_all_and_find_scenes(tmp_path):
         find_scenes(tmp_path / "root" / "notes")
 
 
+def test_split_all_is_the_union_of_the_split_files_that_list_a_sequence(tmp_path):
+    """A replayed trajectory is written as a test-only dataset (an empty TrainSplit.txt): 'all'
+    is then its test sequences; the named split itself still refuses to be empty."""
+    scene = tmp_path / "a"
+    write_box_dataset(scene, frames=2)
+    (scene / "TrainSplit.txt").write_text("")
+    assert split_sequences(scene, "all") == split_sequences(scene, "test")
+    with pytest.raises(DatasetFormatError, match="TrainSplit.txt: split file lists no sequence"):
+        split_sequences(scene, "train")
+    (scene / "TestSplit.txt").write_text("\r\n")
+    with pytest.raises(DatasetFormatError, match="neither TrainSplit.txt nor TestSplit.txt lists a sequence"):
+        split_sequences(scene, "all")
+
+
 def test_max_frames_is_even_subset(scene):
     r = SevenScenesReader(scene, "all", max_frames=3)
     assert [f.name for f in r.frames] == ["seq-01/frame-000000", "seq-01/frame-000002",
