@@ -84,8 +84,9 @@ LOAD_SETTINGS = {  # name -> environment changes (None: remove the variable)
     BASELINE: {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": "300000"},
     "OMP_WAIT_POLICY=PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None},
     "simloc (nothing set)": {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None},
+    "OMP_NUM_THREADS=1": {"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None},
 }
-LOAD_KEYS = dict(zip(("default", "passive", "simloc"), LOAD_SETTINGS))
+LOAD_KEYS = dict(zip(("default", "passive", "simloc", "threads1"), LOAD_SETTINGS))
 
 
 def _hog() -> subprocess.Popen:

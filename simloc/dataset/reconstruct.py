@@ -18,6 +18,7 @@ from __future__ import annotations
 import datetime
 import os
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -214,7 +215,10 @@ class ColorToDepth:
         return np.where(inside, depth, 0.0).astype(np.float32), out
 
 
-def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig) -> tuple:
+def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig, to_depth: ColorToDepth | None = None) -> tuple:
+    """(depth metres, colour, T_world_cam) of one frame, checked against the rig; with `to_depth`,
+    already carried into the depth camera (ColorToDepth), so that this work runs in the loader
+    threads beside fusion rather than in fusion's own thread."""
     depth = read_depth_png(ref.depth_path, rig.depth_scale)
     if depth.shape != (rig.height, rig.width):
         raise DatasetFormatError(f"{ref.depth_path}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
@@ -223,6 +227,8 @@ def _load(ref: FrameRef, T_world_cam: np.ndarray, rig: CameraRig) -> tuple:
     if rig.registered and color.shape[:2] != depth.shape:
         raise DatasetFormatError(f"{ref.color_path}: colour image is {color.shape[1]}x{color.shape[0]} but the rig "
                                  f"is registered to the {rig.width}x{rig.height} depth image")
+    if to_depth is not None:
+        depth, color = to_depth(depth, color)
     return depth, color, T_world_cam
 
 
@@ -278,10 +284,12 @@ def import_open3d():
     return open3d
 
 
-def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_depth: float, progress=None):
+def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_depth: float, progress=None,
+                registered: bool = False):
     """TSDF-fuse (depth, colour, T_world_cam) triples; returns (open3d TriangleMesh, frames with valid depth).
 
     frames: iterable of (depth (H, W) float32 metres, colour (h, w, 3) uint8, (4, 4) T_world_cam);
+    registered: the colour is already the depth camera's (ColorToDepth applied, e.g. by _load);
     progress: called once per frame.
     """
     import_open3d()
@@ -292,10 +300,11 @@ def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_dep
                                    color_type=integ.TSDFVolumeColorType.RGB8)
     d = rig.depth  # Open3D's pixel centres are at integer coordinates
     K = o3d.camera.PinholeCameraIntrinsic(rig.width, rig.height, d.fx, d.fy, d.cx - 0.5, d.cy - 0.5)
-    to_depth = ColorToDepth(rig, rig.width, rig.height)
+    to_depth = None if registered else ColorToDepth(rig, rig.width, rig.height)
     with_depth = 0
     for depth, color, T_world_cam in frames:
-        depth, color = to_depth(depth, color)
+        if to_depth is not None:
+            depth, color = to_depth(depth, color)
         valid = (depth > 0) & (depth <= max_depth)
         if valid.any():
             with_depth += 1
@@ -326,6 +335,18 @@ def mesh_to_ply_bytes(vertices: np.ndarray, faces: np.ndarray, colors01: np.ndar
     return b"\n".join([magic, fmt, TWIN_PLY_COMMENT, rest])
 
 
+def prefetch(pool: ThreadPoolExecutor, fn, items, ahead: int = 8):
+    """fn(item) for every item, in order, computed by `pool` at most `ahead` items in advance (not
+    all at once, as Executor.map would: decoded frames stay a few MB, whatever the recording's length)."""
+    pending: deque = deque()
+    for item in items:
+        pending.append(pool.submit(fn, item))
+        if len(pending) > ahead:
+            yield pending.popleft().result()
+    while pending:
+        yield pending.popleft().result()
+
+
 def reconstruct(cfg: ReconstructConfig) -> dict:
     """Fuse the split's frames into `cfg.out` (PLY) and write TWIN.json beside it; returns TWIN.json."""
     check_config(cfg)
@@ -343,9 +364,13 @@ def reconstruct(cfg: ReconstructConfig) -> dict:
     import_open3d()  # before the clock: loading Open3D is not fusion (seconds on a busy machine)
     t0 = time.perf_counter()
     try:
-        with ThreadPoolExecutor(2) as pool:  # decoding (cv2 releases the GIL) overlaps with fusion
-            frames = pool.map(lambda rT: _load(*rT, rig), zip(refs, poses))
-            mesh, with_depth = fuse_frames(frames, rig, cfg.voxel_size, cfg.trunc, cfg.max_depth, bar.update)
+        # decoding and carrying colour into the depth camera (cv2 and numpy release the GIL) overlap
+        # with fusion: 1.2x end to end on two free cores (BENCHMARKS.md)
+        to_depth = ColorToDepth(rig, rig.width, rig.height)
+        with ThreadPoolExecutor(2) as pool:
+            frames = prefetch(pool, lambda rT: _load(*rT, rig, to_depth), zip(refs, poses))
+            mesh, with_depth = fuse_frames(frames, rig, cfg.voxel_size, cfg.trunc, cfg.max_depth, bar.update,
+                                           registered=True)
     finally:
         bar.close()
     fuse_s = time.perf_counter() - t0

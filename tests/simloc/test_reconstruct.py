@@ -17,7 +17,7 @@ import pytest
 import trimesh
 
 from fusionloc.data.testing import _TINTS, box_planes, render_box_frame, write_box_dataset
-from simloc.dataset.reconstruct import ColorToDepth, ReconstructConfig, reconstruct
+from simloc.dataset.reconstruct import ColorToDepth, ReconstructConfig, prefetch, reconstruct
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
@@ -172,6 +172,25 @@ def test_colour_camera_is_used_through_T_color_depth(tmp_path):
         m, col = load_ply(tmp_path / f"{name}.ply")
         errs[name] = np.median(np.abs(col - box_colour(m.vertices)).max(axis=1))
     assert errs["rig"] < 15 and errs["ignored"] > 2 * errs["rig"]
+
+
+def test_prefetch_keeps_order_and_runs_a_bounded_way_ahead():
+    """reconstruct's loader: frames come back in order, and no more than `ahead` (+ the one being
+    handed over) are decoded before the fusion takes them (Executor.map would decode them all)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    started, taken = [], []
+
+    def work(i):
+        started.append(i)
+        return i * i
+
+    with ThreadPoolExecutor(2) as pool:
+        for k, v in enumerate(prefetch(pool, work, range(40), ahead=3)):
+            assert v == k * k
+            taken.append(k)
+            assert len(started) <= len(taken) + 3
+    assert taken == list(range(40))
 
 
 def test_colour_to_depth_is_identity_for_a_registered_rig():
