@@ -172,6 +172,23 @@ class EpochSampler(Sampler):
         return len(self.base)
 
 
+class EpochShuffle(Sampler):
+    """A permutation of range(n) that is a function of (seed, epoch) alone, so that a resumed run
+    draws the same batches as one that never stopped (a generator seeded once would start over)."""
+
+    def __init__(self, n: int, seed: int):
+        self.n, self.seed, self.epoch = int(n), int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __iter__(self):
+        return iter(np.random.default_rng([self.seed, self.epoch]).permutation(self.n).tolist())
+
+    def __len__(self) -> int:
+        return self.n
+
+
 def decode_frame(color: np.ndarray | None, depth: np.ndarray | None, rig, inputs, cfg: DataConfig
                  ) -> dict:
     """What the inputs need from one frame, before any randomness: resized colour and jet

@@ -25,10 +25,10 @@ import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
-from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
+from torch.utils.data import DataLoader, DistributedSampler
 
 from fusionloc.data import extra
-from fusionloc.data.dataset import DataConfig, EpochSampler, PoseDataset, worker_init
+from fusionloc.data.dataset import DataConfig, EpochSampler, EpochShuffle, PoseDataset, worker_init
 from fusionloc.data.poses import PoseNormalization
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.errors import ConfigError, FusionlocError, TrainingDivergedError
@@ -293,7 +293,7 @@ class Trainer:
             base = DistributedSampler(self.train_ds, num_replicas=self.world, rank=self.rank,
                                       shuffle=True, seed=cfg.seed, drop_last=False)
         else:
-            base = RandomSampler(self.train_ds, generator=g)
+            base = EpochShuffle(len(self.train_ds), cfg.seed)
         self.sampler = EpochSampler(base)
         per_rank = len(self.sampler)  # the same on every rank
         self.loader = DataLoader(
@@ -336,6 +336,9 @@ class Trainer:
         """One pass over the training data; returns the metrics.csv fields of training."""
         cfg = self.cfg
         self.module.train()
+        # dropout's draws are a function of (seed, rank, epoch), like the batches: a resumed run
+        # continues exactly as one that never stopped
+        torch.manual_seed(int(np.random.SeedSequence([cfg.seed, self.rank, epoch]).generate_state(1)[0]))
         self.sampler.set_epoch(epoch)
         self.train_ds.set_epoch(epoch)
         t0, seen, steps, loss_sum = time.time(), 0, 0, 0.0

@@ -97,6 +97,20 @@ def test_resume_continues_with_optimiser_state(run, scene, tmp_path):
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
 
 
+def test_a_resumed_run_ends_with_the_weights_of_one_that_never_stopped(scene, tmp_path):
+    """Batches and dropout are functions of (seed, epoch): epoch 2 after --resume is the epoch 2
+    of a straight run (a shuffle generator seeded once at start-up would replay epoch 1's order)."""
+    args = ["train", "--data", str(scene), "--model", "pointnet_pose", "--no-progress", *TINY]
+    straight, stopped = tmp_path / "straight", tmp_path / "stopped"
+    assert main([*args, "--epochs", "2", "--out", str(straight)]) == 0
+    assert main([*args, "--epochs", "1", "--out", str(stopped)]) == 0
+    assert main([*args, "--epochs", "2", "--out", str(stopped), "--resume"]) == 0
+    a, b = load_checkpoint(straight / "last.pt"), load_checkpoint(stopped / "last.pt")
+    assert a["epoch"] == b["epoch"] == 1
+    for k, v in a["state_dict"].items():
+        assert torch.equal(v, b["state_dict"][k]), k
+
+
 def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),
