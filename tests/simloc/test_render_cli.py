@@ -28,6 +28,56 @@ def file_bytes(root: Path) -> dict:
             if p.is_file() and p.name != "manifest.json"}
 
 
+def byte_differences(got: Path, ref: Path) -> list[str]:
+    """What differs between two renders' files (file_bytes), each PNG said to differ in its bytes
+    only (the same pixels: the encoder) or in its pixels (how many, the largest difference): a
+    failure that happens once in many runs then says where to look."""
+    import cv2
+
+    a, b = file_bytes(got), file_bytes(ref)
+    out = [f"{k}: missing in {got}" for k in sorted(b.keys() - a.keys())]
+    out += [f"{k}: not in {ref}" for k in sorted(a.keys() - b.keys())]
+    for k in sorted(a.keys() & b.keys()):
+        if a[k] == b[k]:
+            continue
+        what = f"{len(a[k])} against {len(b[k])} bytes"
+        if k.endswith(".png"):
+            pa, pb = (cv2.imdecode(np.frombuffer(x, np.uint8), cv2.IMREAD_UNCHANGED) for x in (a[k], b[k]))
+            if pa is None or pb is None or pa.shape != pb.shape:
+                what += ", undecodable or of another shape"
+            else:
+                d = np.abs(pa.astype(np.int64) - pb.astype(np.int64))
+                what += (", the same pixels (the encoder)" if not d.any()
+                         else f", {int((d.reshape(d.shape[0], d.shape[1], -1) > 0).any(axis=2).sum())} pixels "
+                              f"differ (largest {int(d.max())})")
+        out.append(f"{k}: {what} (files kept under {got} and {ref})")
+    return out
+
+
+def test_byte_differences_tell_an_encoder_difference_from_a_pixel_difference(tmp_path):
+    import zlib
+
+    from simloc.format import png
+
+    img = np.arange(48, dtype=np.uint16).reshape(6, 8) * 500
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "x.depth.png").write_bytes(png.encode(img))
+    assert byte_differences(tmp_path / "a", tmp_path / "b") == []
+    # the same pixels through another deflate (zlib level 9): other bytes, the encoder's doing
+    header = png.encode(img)[16:29]  # IHDR's 13 bytes, after the signature, length and type
+    deflated = zlib.compress(png.sub_filtered_rows(img).tobytes(), 9)
+    (tmp_path / "a" / "x.depth.png").write_bytes(
+        png.SIGNATURE + png._chunk(b"IHDR", header) + png._chunk(b"IDAT", deflated) + png._chunk(b"IEND", b""))
+    (msg,) = byte_differences(tmp_path / "a", tmp_path / "b")
+    assert "the same pixels (the encoder)" in msg
+    img2 = img.copy()
+    img2[2, 3] += 1
+    (tmp_path / "a" / "x.depth.png").write_bytes(png.encode(img2))
+    (msg,) = byte_differences(tmp_path / "a", tmp_path / "b")
+    assert "1 pixels differ (largest 1)" in msg
+
+
 def test_layout_is_7scenes(small_dataset):
     root = small_dataset
     assert read_split(root / "TrainSplit.txt") == [1, 2]
@@ -86,7 +136,7 @@ def test_resume_after_kill_at_random_frame_gives_identical_bytes(tmp_path):
     assert 0 < n_before < 60, f"kill at {kill_at} landed after {n_before} frames"
     r = run_cli("render", *SMALL, "--out", out, "--workers", 2, "--resume")
     assert "already there" in r.stdout
-    assert file_bytes(out) == file_bytes(ref)
+    assert byte_differences(out, ref) == []
     assert not list(out.rglob("*.tmp"))
 
 
@@ -98,7 +148,7 @@ def test_shards_merge_by_copying_folders(tmp_path):
         part = tmp_path / f"part{i}"
         run_cli("render", *SMALL, "--out", part, "--workers", 1, "--shard", f"{i}/2")
         shutil.copytree(part, merged, dirs_exist_ok=True)
-    assert file_bytes(merged) == file_bytes(full)
+    assert byte_differences(merged, full) == []
 
 
 def test_resume_refuses_different_settings(tmp_path):

@@ -26,7 +26,7 @@ import pytest
 
 from simloc.format import png
 from tests.conftest import ROOT, TUM_FRAMES, run_cli
-from tests.simloc.test_render_cli import file_bytes
+from tests.simloc.test_render_cli import byte_differences, file_bytes
 
 WORKER = [sys.executable, "-m", "tests.simloc.encode_worker"]
 # (allocator settings, threads): each line one process
@@ -138,5 +138,7 @@ def test_renders_give_the_same_files_in_every_process_layout_again_and_again(tmp
             got = {k: _sha(v) for k, v in file_bytes(d / layout).items()}
             reference = reference or got
             diff = sorted(k for k in reference if got.get(k) != reference[k])
-            assert not diff and got.keys() == reference.keys(), f"round {round_}, {layout}: {diff[:5]}"
-        shutil.rmtree(d)
+            assert not diff and got.keys() == reference.keys(), \
+                f"round {round_}, {layout}: {byte_differences(d / layout, tmp_path / 'r0' / 'one')[:5]}"
+        if round_:
+            shutil.rmtree(d)  # round 0 stays: the reference a failure is diagnosed against
