@@ -25,6 +25,7 @@ from simloc.format import (
     atomic_write_bytes,
     frame_stem,
     read_camera_json,
+    read_color,
     read_depth_png,
     read_pose,
     sequence_dir_name,
@@ -50,6 +51,7 @@ class DegradeJob:
     seed: int
     K_depth: np.ndarray
     fps: float
+    color: bool = False  # hand the frames' colour to the sensor (a registered rig: it is the depth view's)
 
 
 def link_or_copy(src: Path, dst: Path) -> None:
@@ -124,9 +126,10 @@ def degrade_frames(task: tuple[int, int, int]) -> int:
         ideal = read_ideal_depth(sdir / f"{stem}.depth.ideal.png")
         flags = read_material(sdir / f"{stem}.material.png", ideal.shape)
         sc = sensor_scale(sensor, ideal.shape[1], ideal.shape[0])  # the model runs at its native grid
+        rgb = sc.to_native(read_color(sdir / f"{stem}.color.png")) if job.color else None
         ctx = FrameContext(K_depth=sc.native_K(job.K_depth), material_flags=sc.to_native(flags), T_world_cam=T,
                            T_world_cam_prev=T_prev, fps=job.fps, seed=job.seed, sequence=seq,
-                           frame_index=index)
+                           frame_index=index, rgb=rgb)
         depth = sc.depth_to_output(sensor.depth(sc.to_native(ideal), ctx,
                                                 frame_rng(job.seed, seq, index, DEGRADE_STREAM)))
         write_depth_png(ddir / f"{stem}.depth.png", depth)
@@ -160,6 +163,11 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
         raise SimlocError(f"{src}/manifest.json says the dataset is incomplete; finish rendering first")
     sensor = get_sensor(sensor_name, **sensor_params)  # validates name and parameters
     rig = read_camera_json(src / "camera.json")
+    color = bool(getattr(sensor, "needs_view_color", lambda: False)())
+    if color and not rig.registered:
+        raise SimlocError(f"{src}/camera.json: the sensor's appearance hole term reads the colour of the depth "
+                          f"camera's view, and this dataset's colour camera is not registered to its depth "
+                          f"(render with --rig registered, or switch the term off with off=appearance)")
     seqs = [int(s) for s in manifest["sequences"]]
     frames = {int(k): int(v) for k, v in manifest["frames_per_sequence"].items()}
     for s in seqs:
@@ -203,7 +211,7 @@ def degrade_dataset(src: str | os.PathLike, dst: str | os.PathLike, sensor_name:
                                lambda s, i: (dst / sequence_dir_name(s) / f"{frame_stem(i)}.pose.txt").is_file())
         total = sum(frames[s] for s in seqs)
         job = DegradeJob(src, dst, sensor_name, {**sensor.params(), "resample": sensor.resample},
-                         int(manifest["seed"]), rig.depth.matrix(), float(manifest.get("fps", 30.0)))
+                         int(manifest["seed"]), rig.depth.matrix(), float(manifest.get("fps", 30.0)), color)
         todo = sum(b - a for _, a, b in tasks)
         bar = show_progress(total=total, initial=total - todo, unit="frame", desc="degrade", disable=not progress)
         try:

@@ -10,6 +10,10 @@ Steps (each frame is measured through a twin fused without it):
    reference), the real depth, and the model run on the reference (the simulated depth);
 3. the measured frames are split again, by blocks of FIT_BLOCK source frames: the even blocks fit
    the model (simloc.sensors.fit), the odd ones (frames the fit did not see) are reported;
+   With one twin (`--split test`, or `--twin`), a hole map is built first from the frames the twin
+   was fused from (every HOLE_MAP_EVERY-th: the twin drawn at their poses, their real holes counted
+   per 2 cm surface voxel; simloc.sensors.hole_map) and written beside the profile
+   (PROFILE.holes.npz), for the appearance term's ``surface`` feature;
 4. a synthetic control through the same steps: the default model rendered from the twin at the
    fused frames' poses is fused into a second twin, and the model's frames at the measured poses
    are compared with their true ideal depth and with that second twin's: the difference is the
@@ -32,10 +36,13 @@ from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
 from simloc.errors import SimlocError
 from simloc.format import (
     FrameRef,
+    atomic_write_bytes,
     atomic_write_text,
     frame_stem,
     list_sequence_frames,
+    read_color,
     read_depth_png,
+    read_pose,
     read_rig,
     sequence_dir_name,
     split_sequences,
@@ -44,9 +51,10 @@ from simloc.format import (
 from simloc.render.job import RenderConfig, render_dataset
 from simloc.scene.meshes import twin_json_path
 from simloc.sensors.fit import Frame, fit_kinect_v1, measure, profile_params
+from simloc.sensors.hole_map import HoleMap
 from simloc.sensors.kinect_v1 import KinectV1Params
 from simloc.sensors.profile import write_profile
-from simloc.sensors.residual import DEPTH_BINS
+from simloc.sensors.residual import DEPTH_BINS, valid_region
 
 BLOCK = 50  # source frames per twin block with --split all (about 1.7 s of a 30 Hz walk)
 FIT_BLOCK = 20  # measured frames alternate between fit and held out in blocks of this many source frames
@@ -54,6 +62,7 @@ SPLITS = ("test", "all")
 WORK_MARK = ".simloc-calibrate-work"
 MIN_COVERAGE = 0.2  # share of the measured pixels where the twin must have a surface
 GOALS = {"sd_within": 0.15, "hole_rate_points": 1.5, "hole_iou": 0.45}
+HOLE_MAP_EVERY = 1  # fused frames that build the hole map
 
 
 @dataclass
@@ -105,8 +114,15 @@ def check_config(cfg: RecordingCalibrationConfig) -> None:
     check_outputs(cfg)
 
 
+def hole_map_path(out: str | Path) -> Path:
+    """Where the hole map goes: beside the profile, PROFILE.holes.npz."""
+    return Path(out).with_suffix(".holes.npz")
+
+
 def check_outputs(cfg: RecordingCalibrationConfig) -> None:
     outputs = [("--out", cfg.out, ".json"), ("--figure", cfg.figure, ".png"), ("--table", cfg.table, ".md")]
+    if Path(cfg.out).suffix.lower() == ".json" and hole_map_path(cfg.out).exists() and not cfg.force:
+        raise SimlocError(f"--out {cfg.out}: its hole map {hole_map_path(cfg.out)} exists; use --force to replace it")
     for flag, path, suffix in outputs:
         if path is None:
             continue
@@ -169,7 +185,8 @@ def _render_at(scene: Path, refs: list[FrameRef], out: Path, sensor: str, rig, w
             stems[(r.sequence, r.index)] = out / sequence_dir_name(k) / frame_stem(j)
         dirs.append(str(d))
     render_dataset(RenderConfig(scene=str(scene), trajectory=dirs, sensor=sensor, out=str(out), seed=seed,
-                                width=rig.width, height=rig.height, focal=rig.depth.fx, workers=workers,
+                                width=rig.width, height=rig.height, focal=rig.depth.fx, rig="registered",
+                                workers=workers,
                                 progress=progress, force=True))
     return [stems[(r.sequence, r.index)] for r in refs]
 
@@ -209,7 +226,42 @@ def _load(m: Measured, rig) -> Frame:
     K = rig.depth.matrix()
     ref = read_depth_png(_stem_file(m.twin_stem, ".depth.ideal.png"))
     real = read_depth_png(m.ref.depth_path, rig.depth_scale)
-    return Frame(ref, real, K, key=m.ref.sequence * 1_000_000 + m.ref.index)
+    rgb = read_color(_stem_file(m.twin_stem, ".color.png"))  # the twin's colour, registered to the depth
+    return Frame(ref, real, K, key=m.ref.sequence * 1_000_000 + m.ref.index, rgb=rgb,
+                 T_world_cam=read_pose(m.ref.pose_path))
+
+
+def _plan_hole_map(plans, rig, work: Path, cfg: RecordingCalibrationConfig, log) -> Path | None:
+    """The hole map of the one twin that measures every frame (None with --split all's two twins, or
+    when a given twin's source frames are not here)."""
+    if len(plans) != 1:
+        log("no hole map: --split all measures through two twins (give --split test or --twin for one)")
+        return None
+    twin, fused, _ = plans[0]
+    try:
+        fused = fused or _twin_source_frames(twin)
+    except SimlocError as e:
+        log(f"no hole map: {e}")
+        return None
+    return build_hole_map(twin, fused[::HOLE_MAP_EVERY], rig, work, cfg) if fused else None
+
+
+def build_hole_map(twin: Path, fused: list[FrameRef], rig, work: Path, cfg: RecordingCalibrationConfig) -> Path:
+    """The twin's hole map from `fused` (its own source frames): the twin drawn at their poses, each
+    frame's real holes counted on the pixels where the twin has a surface. Returns its path in `work`."""
+    stems = _render_at(twin, fused, work / "hole-map-views", "ideal", rig, cfg.workers, cfg.seed, cfg.progress)
+    K = rig.depth.matrix()
+
+    def views():
+        for r, st in zip(fused, stems):
+            ref = read_depth_png(_stem_file(st, ".depth.ideal.png"))
+            covered = (ref > 0) & valid_region(ref.shape)
+            real = read_depth_png(r.depth_path, rig.depth_scale)
+            yield ref, (real <= 0) & covered, covered, K, read_pose(r.pose_path)
+
+    path = work / "hole-map.npz"
+    HoleMap.build(views()).save(path)
+    return path
 
 
 # ---------------------------------------------------------------- control
@@ -276,6 +328,7 @@ def calibrate_recording(cfg: RecordingCalibrationConfig, log=print) -> dict:
             stems = _render_at(twin, refs, work / f"reference-{k}", "ideal", rig, cfg.workers, cfg.seed, cfg.progress)
             for r, st in zip(refs, stems):
                 measured.append(Measured(r, st, fit=(r.index // FIT_BLOCK) % 2 == 0, fused=fused))
+        hole_map = _plan_hole_map(plans, rig, work, cfg, log)
         fit_frames = [_load(m, rig) for m in measured if m.fit]
         eval_frames = [_load(m, rig) for m in measured if not m.fit]
         if len(fit_frames) < 3 or len(eval_frames) < 3:
@@ -288,8 +341,11 @@ def calibrate_recording(cfg: RecordingCalibrationConfig, log=print) -> dict:
                               f"did not (try --split all, or a twin fused from frames that saw the same place)")
         log(f"measuring {len(fit_frames)} frames to fit, {len(eval_frames)} held out "
             f"(every {cfg.every}-th frame, alternating blocks of {FIT_BLOCK})")
-        params, notes = fit_kinect_v1(fit_frames, seed=cfg.seed, log=log)
+        base = KinectV1Params(hole_map=None if hole_map is None else str(hole_map))
+        params, notes = fit_kinect_v1(fit_frames, seed=cfg.seed, base=base, log=log)
         report = evaluate(eval_frames, params, cfg.seed)
+        report["real"]["hole_iou_next_frame"] = _next_frame_iou(root, [m for m in measured if not m.fit],
+                                                                eval_frames, rig)
         report["fit"] = {k: v for k, v in notes.items() if k != "real_fit_frames"}
         report["fit"]["real_on_fit_frames"] = notes["real_fit_frames"]
         if cfg.control:
@@ -301,6 +357,8 @@ def calibrate_recording(cfg: RecordingCalibrationConfig, log=print) -> dict:
                             "twin": cfg.twin or "fused by simloc calibrate", "block": BLOCK, "fit_block": FIT_BLOCK,
                             "fit_frames": len(fit_frames), "eval_frames": len(eval_frames),
                             "seed": cfg.seed, "simloc_version": simloc.__version__,
+                            "hole_map": None if hole_map is None else hole_map_path(cfg.out).name,
+                            "hole_map_every": HOLE_MAP_EVERY,
                             "seconds": round(time.perf_counter() - t0, 1)}
         if cfg.table:
             Path(cfg.table).parent.mkdir(parents=True, exist_ok=True)
@@ -313,12 +371,34 @@ def calibrate_recording(cfg: RecordingCalibrationConfig, log=print) -> dict:
             Path(cfg.figure).parent.mkdir(parents=True, exist_ok=True)
             figure(report, eval_frames, params, cfg.seed, cfg.figure)
         Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
-        write_profile(cfg.out, "kinect_v1", profile_params(params), report["source"],
+        stored = profile_params(params)
+        if hole_map is not None and "surface" in params.hole_features:
+            atomic_write_bytes(hole_map_path(cfg.out), hole_map.read_bytes())
+            stored["hole_map"] = hole_map_path(cfg.out).name  # beside the profile, found relative to it
+        write_profile(cfg.out, "kinect_v1", stored, report["source"],
                       {k: v for k, v in report.items() if k != "source"})
         return report
     finally:
         if tmp is not None:
             tmp.cleanup()
+
+
+def _next_frame_iou(root: Path, held: list[Measured], frames: list[Frame], rig) -> float:
+    """Mean hole-mask IoU of each held-out real frame against the next frame of its sequence (1/30 s
+    later, nearly the same pose), on the frame's covered pixels: how far the real sensor repeats its
+    own holes, a reference for what a model's holes can overlap."""
+    nxt = {(r.sequence, r.index): r for r in _frames(root, "all")}
+    ious = []
+    for m, f in zip(held, frames):
+        r = nxt.get((m.ref.sequence, m.ref.index + 1))
+        if r is None:
+            continue
+        c = f.m().covered
+        a, b = (f.depth <= 0) & c, (read_depth_png(r.depth_path, rig.depth_scale) <= 0) & c
+        union = int((a | b).sum())
+        if union:
+            ious.append(int((a & b).sum()) / union)
+    return float(np.mean(ious)) if ious else float("nan")
 
 
 def _twin_source_frames(twin: Path) -> list[FrameRef]:

@@ -9,7 +9,7 @@ import numpy as np
 
 from simloc.sensors.fit import Frame, simulate_mm
 from simloc.sensors.kinect_v1 import KinectV1Params
-from simloc.sensors.residual import ANGLE_BINS, DEPTH_BINS, VARIOGRAM_LAGS, residual
+from simloc.sensors.residual import ANGLE_BINS, DEPTH_BINS, LUMA_BINS, VARIOGRAM_LAGS, residual
 
 NAMES = (("real", "real"), ("default", "default model"), ("calibrated", "calibrated model"))
 
@@ -39,6 +39,8 @@ def table_markdown(rep: dict) -> str:
     rows = [("all", "hole_rate", None)]
     rows += [(f"depth {lo:g}-{hi:g} m", "hole_rate_depth", i) for i, (lo, hi) in enumerate(DEPTH_BINS)]
     rows += [(f"incidence {lo}-{hi} deg", "hole_rate_angle", i) for i, (lo, hi) in enumerate(ANGLE_BINS)]
+    if "hole_rate_luma" in r and np.isfinite(r["hole_rate_luma"]).any():
+        rows += [(f"twin colour luma {lo:g}-{hi:g}", "hole_rate_luma", i) for i, (lo, hi) in enumerate(LUMA_BINS)]
     rows += [("within 3 px of a depth edge", "hole_rate_edge", None), ("away from edges", "hole_rate_off_edge", None),
              ("IR-shadow side (left of a foreground edge)", "hole_rate_shadow", None),
              ("lit side (right of a foreground edge)", "hole_rate_lit", None)]
@@ -47,7 +49,8 @@ def table_markdown(rep: dict) -> str:
         L.append(f"| {label} | " + " | ".join(_f(v, 1, pct=True) for v in vals) + " |")
     L += ["", "| | real | default | calibrated |", "|---|---|---|---|"]
     L.append("| hole-mask IoU with the real holes | - | " + f"{_f(d['hole_iou'], 3)} | {_f(c['hole_iou'], 3)} |")
-    L.append("| hole-mask IoU with another draw of itself | - | "
+    L.append("| hole-mask IoU with another draw of itself (real: with the next frame, 1/30 s later) | "
+             + f"{_f(r.get('hole_iou_next_frame'), 3)} | "
              + f"{_f(d['hole_iou_model_vs_model'], 3)} | {_f(c['hole_iou_model_vs_model'], 3)} |")
     for key, label, scale in (("nugget_sd", "short-range sd (inverse depth, 1e-3/m)", 1e3),
                               ("sill_sd", "correlated sd (inverse depth, 1e-3/m)", 1e3),
@@ -56,6 +59,12 @@ def table_markdown(rep: dict) -> str:
     for z in r["quantisation_step_mm"]:
         L.append(f"| quantisation step at {z} m (mm) | "
                  + " | ".join(_f(s["quantisation_step_mm"][z], 1) for s in (r, d, c)) + " |")
+    app = rep.get("fit", {}).get("appearance", {})
+    if "hole_coef" in app:
+        L += ["", f"Appearance hole term (fitted; hole where eta + {app['hole_noise']:g} g > 0, g a blob field): "
+                  "eta = " + f"{app['hole_coef'][0]:+.3f} "
+                  + " ".join(f"{c:+.3f} {n}" for n, c in zip(app["features"], app["hole_coef"][1:]))
+                  + f"; IoU on the fit frames {_f(app['iou_fit_frames'], 3)}."]
     g = rep["goals"]
     L += ["", "| goal on held-out frames | default | calibrated |", "|---|---|---|"]
     L.append("| sd within 15 % of real in every bin 0.5-3.5 m | "
@@ -104,9 +113,18 @@ def figure(rep: dict, frames: list[Frame], params: KinectV1Params, seed: int, pa
     vmax = float(np.percentile(f.ref[f.ref > 0], 99)) if (f.ref > 0).any() else 4.0
     ax[0, 0].imshow(np.where(f.ref > 0, f.ref, np.nan), cmap=cmap, vmin=0.5, vmax=vmax)
     ax[0, 0].set_title("twin's ideal depth (white: no surface)")
-    ax[1, 0].axis("off")
-    ax[1, 0].text(0.0, 0.5, "residual = depth - twin's ideal depth\nred: farther than the twin, blue: nearer\n"
-                  "white: hole or no surface\nsame colour scale in the three maps", fontsize=11, va="center")
+    cov = f.m().covered
+    real_h, cal_h = (f.depth <= 0) & cov, (sims["calibrated"] <= 0) & cov
+    over = np.full(f.ref.shape + (3,), 0.15, np.float32)  # no surface (or the dead band): dark
+    over[cov] = 0.85
+    over[real_h & cal_h] = (0.1, 0.7, 0.1)
+    over[real_h & ~cal_h] = (0.85, 0.1, 0.1)
+    over[~real_h & cal_h] = (0.1, 0.3, 0.9)
+    union = int((real_h | cal_h).sum())
+    ax[1, 0].imshow(over)
+    ax[1, 0].set_title(f"holes: green both, red real only, blue calibrated only\n(IoU "
+                       f"{(real_h & cal_h).sum() / max(union, 1):.2f} in this frame; residuals: red farther)",
+                       fontsize=9)
     for j, (key, label) in enumerate(NAMES, start=1):
         d = imgs[key]
         ax[0, j].imshow(np.where(d > 0, d, np.nan), cmap=cmap, vmin=0.5, vmax=vmax)

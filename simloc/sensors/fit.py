@@ -11,8 +11,12 @@ its evaluation frames apart):
    coordinate search (the edge threshold and ragged edges jointly) for the largest hole-mask IoU
    whose hole rate stays within 1 point of the real one or below it (the dropout of step 3 adds
    holes, never removes them);
-3. `dropout_rate` per depth bin, so that the hole rate of every bin matches the real one;
-4. `noise_gain` per depth bin, so that the residual's robust sd of every bin matches the real one
+3. the appearance hole term (`hole_features`, `hole_coef`, `hole_noise`; simloc.sensors.hole_model)
+   when the frames carry the reference's colour: a probit model of the real holes on the pixels the
+   geometric mechanisms leave, then the blob field's noise (from APPEARANCE_NOISE) and the intercept
+   that give the largest hole-mask IoU at the real hole rate;
+4. `dropout_rate` per depth bin, so that the hole rate of every bin matches the real one;
+5. `noise_gain` per depth bin, so that the residual's robust sd of every bin matches the real one
    (the variance is taken as linear in the gain squared and corrected twice).
 
 The distortion's sd is capped at DISTORTION_SHARE of the smallest real spread per bin (scaled
@@ -26,7 +30,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from simloc.sensors.kinect_v1 import KinectV1Params, KinectV1Sensor, simulate, with_effects_off
+from simloc.sensors.hole_map import load_hole_map
+from simloc.sensors.hole_model import HOLE_FEATURES, fit_probit, hole_features, hole_index
+from simloc.sensors.kinect_v1 import (
+    KinectV1Params,
+    KinectV1Sensor,
+    incidence_cos,
+    shadow_mask,
+    simulate,
+    with_effects_off,
+)
+from simloc.sensors.noise import correlated_normal
 from simloc.sensors.residual import (
     DEPTH_BINS,
     VARIOGRAM_LAGS,
@@ -44,24 +58,32 @@ HOLE_SEARCH = {
     "shadows": (True, False),
 }
 DISTORTION_SHARE = 0.7
+APPEARANCE_NOISE = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.0)  # blob-field sd against the probit index, searched
+APPEARANCE_PIXELS = 400_000  # pixels sampled (evenly over the fit frames) for the probit fit
+APPEARANCE_BASES = ((), ("edges",), ("edges", "shadows"), ("edges", "shadows", "grazing"))  # handed to the term
 FITTED = ("noise_gain_depths", "noise_gain", "distortion_sd", "distortion_length_px", "dropout_depths",
-          "dropout_rate", "dropout_cell_px", "edge_jump_px", "edge_ragged_prob", "grazing_max_deg", "off")
+          "dropout_rate", "dropout_cell_px", "edge_jump_px", "edge_ragged_prob", "grazing_max_deg", "off",
+          "hole_features", "hole_coef", "hole_noise", "hole_cell_px")
 
 
 @dataclass
 class Frame:
     """One measured view: `ref` the reference's ideal depth, `depth` the sensor's (float32 metres,
-    0 = none), `K` (3, 3) depth intrinsics, `key` a seed component (e.g. sequence * 10^6 + frame)."""
+    0 = none), `K` (3, 3) depth intrinsics, `key` a seed component (e.g. sequence * 10^6 + frame),
+    `rgb` (H, W, 3) uint8 the reference's colour in the depth camera's view, or None; `T_world_cam`
+    (4, 4) its pose, or None (the appearance term's hole-map feature needs it)."""
 
     ref: np.ndarray
     depth: np.ndarray
     K: np.ndarray
     key: int
     masks: FrameMasks | None = None
+    rgb: np.ndarray | None = None
+    T_world_cam: np.ndarray | None = None
 
     def m(self) -> FrameMasks:
         if self.masks is None:
-            self.masks = frame_masks(self.ref, self.K)
+            self.masks = frame_masks(self.ref, self.K, rgb=self.rgb)
         return self.masks
 
 
@@ -72,7 +94,8 @@ def simulate_mm(frame: Frame, params: KinectV1Params, seed: int, draw: int = 0) 
     h, w = frame.ref.shape
     scale = sensor_scale(KinectV1Sensor, w, h)
     rng = np.random.default_rng([seed, frame.key, draw])
-    d = simulate(scale.to_native(frame.ref), scale.native_K(frame.K), params, rng)
+    d = simulate(scale.to_native(frame.ref), scale.native_K(frame.K), params, rng,
+                 rgb=scale.to_native(frame.rgb), T_world_cam=frame.T_world_cam)
     d = scale.depth_to_output(d)
     return (np.rint(d * 1000.0) / 1000.0).astype(np.float32)
 
@@ -170,6 +193,11 @@ def fit_kinect_v1(frames: list[Frame], seed: int = 0, base: KinectV1Params | Non
         f"grazing_max_deg {p.grazing_max_deg}, shadows {'off' if 'shadows' in p.off else 'on'} "
         f"(IoU {best:.3f} before dropout)")
 
+    if frames and all(f.rgb is not None for f in frames):
+        p, notes_app = fit_appearance(frames, p, seed, log=log)
+    else:
+        notes_app = {"skipped": "the frames carry no reference colour"}
+
     # dropout per depth bin: fill the hole rate of each bin up to the real one
     rates = np.zeros(len(DEPTH_BINS))
     for _ in range(2):
@@ -204,7 +232,92 @@ def fit_kinect_v1(frames: list[Frame], seed: int = 0, base: KinectV1Params | Non
     p = replace(p, noise_gain_depths=BIN_CENTRES, noise_gain=tuple(round(float(x), 4) for x in g))
     log("fit: noise gain " + ", ".join(f"{z:g} m x{x:.2f}" for z, x in zip(BIN_CENTRES, g)))
     return p, {"real_fit_frames": real, "noise_variance_factor": a, "hole_score": best,
-               "distortion_sd_variogram": sd, "distortion_sd_cap": cap}
+               "distortion_sd_variogram": sd, "distortion_sd_cap": cap, "appearance": notes_app}
+
+
+def _frame_features(f: Frame, names: tuple[str, ...], p: KinectV1Params) -> np.ndarray:
+    surface = None
+    if "surface" in names:
+        surface = load_hole_map(p.hole_map).frequency(f.ref, f.K, f.T_world_cam)
+    shadow = shadow_mask(f.ref, float(f.K[0, 0]), p.baseline_m)
+    return hole_features(f.ref, f.rgb, incidence_cos(f.ref, f.K), names, surface, shadow)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = int((a | b).sum())
+    return int((a & b).sum()) / union if union else float("nan")
+
+
+def fit_appearance(frames: list[Frame], p: KinectV1Params, seed: int, names: tuple[str, ...] | None = None,
+                   log=print) -> tuple[KinectV1Params, dict]:
+    """Fit the appearance hole term on top of `p`'s other holes (see the module docstring, step 3),
+    and with the geometric edge holes, then the IR shadows too, handed to it (APPEARANCE_BASES: the
+    term has ``edge`` and ``shadow`` features, which weigh how often the real sensor loses such
+    pixels); the variant with the largest IoU on the frames wins. `names` default: every feature,
+    ``surface`` only when `p` has a hole map (and the frames their poses). The frames' sizes must be
+    the model's native grid (640 x 480 for kinect_v1)."""
+    if names is None:
+        names = tuple(n for n in HOLE_FEATURES if n != "surface" or p.hole_map is not None)
+    real = [(f.depth <= 0) & f.m().covered for f in frames]
+    feats = [_frame_features(f, names, p) for f in frames]
+    fields = [correlated_normal(f.ref.shape, int(p.hole_cell_px), np.random.default_rng([seed, f.key, 77]))
+              for f in frames]
+    results = []
+    for off in APPEARANCE_BASES:
+        base = replace(p, off=tuple(dict.fromkeys(p.off + off)))
+        results.append((*_fit_appearance_on(frames, base, seed, names, real, feats, fields), off))
+    iou, q, notes, off = max(results, key=lambda r: r[0])
+    log(f"fit: appearance holes ({'+'.join(off) + ' off, ' if off else ''}probit on {', '.join(names)}): "
+        + ", ".join(f"{x:+.3f}" for x in q.hole_coef) + f"; noise {q.hole_noise:g} (IoU on the fit frames "
+        f"{iou:.3f}; with the geometric holes as fitted / edges off / edges and shadows off / grazing too: "
+        + " / ".join(f"{r[0]:.3f}" for r in results) + ")")
+    notes["bases"] = [{"off": list(r[3]), "iou_fit_frames": r[0]} for r in results]
+    return q, notes
+
+
+def _fit_appearance_on(frames, p: KinectV1Params, seed: int, names, real, feats, fields):
+    base = with_effects_off(p, "dropout", "appearance")
+    cov = [f.m().covered for f in frames]
+    geo = [(simulate_mm(f, base, seed) <= 0) & c for f, c in zip(frames, cov)]
+    # the probit on the pixels the other mechanisms leave: P(real hole | features)
+    free = [c & ~g for c, g in zip(cov, geo)]
+    n_free = sum(int(m.sum()) for m in free)
+    stride = max(1, n_free // APPEARANCE_PIXELS)
+    X = np.concatenate([x[:, m].T[::stride] for x, m in zip(feats, free)])
+    y = np.concatenate([r[m][::stride] for r, m in zip(real, free)])
+    coef = fit_probit(X, y)
+    eta0 = [hole_index(x, tuple(coef)) for x in feats]
+    n_cov = max(1, sum(int(c.sum()) for c in cov))
+    target = sum(int(r.sum()) for r in real) / n_cov
+
+    def masks(noise: float, shift: float) -> list[np.ndarray]:
+        return [g | ((e + np.float32(shift) + np.float32(noise) * fld > 0) & c)
+                for g, e, fld, c in zip(geo, eta0, fields, cov)]
+
+    def rate(ms) -> float:
+        return sum(int(m.sum()) for m in ms) / n_cov
+
+    trials = []
+    for noise in APPEARANCE_NOISE:
+        lo, hi = -6.0, 6.0  # the shift of the intercept that meets the real hole rate (bisection)
+        for _ in range(25):
+            mid = 0.5 * (lo + hi)
+            if rate(masks(noise, mid)) > target:
+                hi = mid
+            else:
+                lo = mid
+        shift = 0.5 * (lo + hi)
+        ms = masks(noise, shift)
+        trials.append((float(np.nanmean([_iou(m, r) for m, r in zip(ms, real)])), noise, shift, rate(ms)))
+    iou, noise, shift, got = max(trials, key=lambda t: t[0])
+    fitted = coef.copy()
+    fitted[0] += shift
+    q = replace(p, hole_features=tuple(names), hole_coef=tuple(round(float(x), 4) for x in fitted),
+                hole_noise=float(noise))
+    return iou, q, {"features": list(names), "hole_coef": list(q.hole_coef), "hole_noise": float(noise),
+                    "probit_coef": [float(x) for x in coef], "trials": [list(t) for t in trials],
+                    "pixels": int(y.size), "iou_fit_frames": iou, "hole_rate_fit_frames": got,
+                    "real_hole_rate_fit_frames": target}
 
 
 def profile_params(p: KinectV1Params) -> dict:

@@ -38,6 +38,12 @@ each with its source (the table in docs/sensors.md gives the formulas and defaul
 - ``materials``: no depth on pixels flagged IR-absorbing or specular by the scene.
 - ``right_columns``: the `right_columns` right-most columns are 0 (real 7-Scenes depth).
 
+Calibrated terms (`simloc calibrate --recording`; off by default, and then the output is the same
+bytes): ``distortion`` (a smooth inverse-depth error), ``noise_gain`` per depth, ``dropout`` (holes in
+blobs at a rate per depth) and ``appearance`` (holes where a probit model of the pixel's depth,
+colour, edges, incidence and position puts them, in blobs: simloc.sensors.hole_model; it needs the
+ideal colour of the depth camera's view, which the renderer hands over).
+
 `noise_scale` scales the stochastic parts (lateral shift, disparity noise, ragged edges):
 0 = deterministic, 1 = Kinect v1, above 1 worse. With every effect off the output is the input.
 """
@@ -59,6 +65,8 @@ from simloc.sensors.base import (
     SensorModel,
 )
 from simloc.sensors.color_camera import COLOR_EFFECTS, ColorParams, simulate_color
+from simloc.sensors.hole_map import load_hole_map
+from simloc.sensors.hole_model import COLOUR_FEATURES, HOLE_FEATURES, hole_features, hole_index
 from simloc.sensors.noise import byte_normal, correlated_normal, upsample, upsample_gain
 
 DEPTH_EFFECTS = (
@@ -74,6 +82,7 @@ DEPTH_EFFECTS = (
     "right_columns",
     "distortion",
     "dropout",
+    "appearance",
 )
 
 # Random stream ids (frame_rng's `stream`) used by simloc for this sensor.
@@ -109,6 +118,11 @@ class KinectV1Params:
     dropout_depths: tuple[float, ...] = ()  # metres, ascending
     dropout_rate: tuple[float, ...] = ()  # chance of a hole there (linear between), in blobs
     dropout_cell_px: int = 8  # size of the dropout blobs (correlation of the field), px
+    hole_features: tuple[str, ...] = ()  # names from hole_model.HOLE_FEATURES
+    hole_coef: tuple[float, ...] = ()  # probit coefficients: intercept, then one per feature
+    hole_noise: float = 1.0  # sd of the blob field against the probit index (1: P = Phi(eta); 0: eta > 0)
+    hole_cell_px: int = 8  # size of the appearance holes' blobs (correlation of the field), px
+    hole_map: str | None = None  # a twin's hole map (.npz, simloc.sensors.hole_map) for the "surface" feature
 
     def __post_init__(self):
         object.__setattr__(self, "off", tuple(self.off))
@@ -161,6 +175,39 @@ def _check_calibrated(p: KinectV1Params) -> None:
         raise ParameterError(f"kinect_v1: distortion_length_px must be >= 1, got {p.distortion_length_px}")
     if p.dropout_cell_px < 1:
         raise ParameterError(f"kinect_v1: dropout_cell_px must be >= 1, got {p.dropout_cell_px}")
+    _check_appearance(p)
+
+
+def _check_appearance(p: KinectV1Params) -> None:
+    feats = p.hole_features
+    if isinstance(feats, str) or not all(isinstance(x, str) for x in feats):
+        raise ParameterError(f"kinect_v1: hole_features must be a list of names, got {feats!r}")
+    object.__setattr__(p, "hole_features", tuple(feats))
+    bad = [x for x in p.hole_features if x not in HOLE_FEATURES]
+    if bad or len(set(p.hole_features)) != len(p.hole_features):
+        raise ParameterError(f"kinect_v1: hole_features must be distinct names from {', '.join(HOLE_FEATURES)}, "
+                             f"got {list(p.hole_features)}")
+    try:
+        object.__setattr__(p, "hole_coef", tuple(float(x) for x in p.hole_coef))
+    except (TypeError, ValueError):
+        raise ParameterError(f"kinect_v1: hole_coef must be a list of numbers, got {p.hole_coef!r}") from None
+    if p.hole_coef and len(p.hole_coef) != len(p.hole_features) + 1:
+        raise ParameterError(f"kinect_v1: hole_coef needs {len(p.hole_features) + 1} numbers (an intercept and one "
+                             f"per hole feature), got {len(p.hole_coef)}")
+    if not p.hole_coef and p.hole_features:
+        raise ParameterError("kinect_v1: hole_features given without hole_coef")
+    if any(not np.isfinite(x) for x in p.hole_coef):
+        raise ParameterError(f"kinect_v1: hole_coef must be finite, got {list(p.hole_coef)}")
+    if not (np.isfinite(p.hole_noise) and 0.0 <= p.hole_noise <= 1.0):
+        raise ParameterError(f"kinect_v1: hole_noise must lie in [0, 1], got {p.hole_noise}")
+    if p.hole_cell_px < 1:
+        raise ParameterError(f"kinect_v1: hole_cell_px must be >= 1, got {p.hole_cell_px}")
+    if p.hole_map is not None:
+        if not isinstance(p.hole_map, str):
+            raise ParameterError(f"kinect_v1: hole_map must be a file name, got {p.hole_map!r}")
+        load_hole_map(p.hole_map)  # refuses a missing or malformed map now, not in a render worker
+    if "surface" in p.hole_features and p.hole_map is None:
+        raise ParameterError("kinect_v1: hole feature 'surface' needs hole_map (a twin's hole map)")
 
 
 def nguyen_axial_sigma(z_m, theta_rad=0.0):
@@ -290,12 +337,17 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
     params: KinectV1Params,
     rng: np.random.Generator,
     material_flags: np.ndarray | None = None,
+    rgb: np.ndarray | None = None,
+    T_world_cam: np.ndarray | None = None,
 ) -> np.ndarray:
     """Kinect v1 depth from ideal depth.
 
     depth_m: (H, W) float metres along the optical axis, 0 = nothing hit.
     K: (3, 3) intrinsics of the depth camera, pixels.
     material_flags: (H, W) uint8 bitmask of FLAG_* or None.
+    rgb: (H, W, 3) uint8 ideal colour of the depth camera's view, or None; only the appearance hole
+    term reads it (and then only when its features include colour ones).
+    T_world_cam: (4, 4) pose, or None; only the appearance term's ``surface`` feature reads it.
     Returns (H, W) float32 metres, 0 = invalid. Same rng state, same output.
     """
     z0 = np.asarray(depth_m)
@@ -398,6 +450,8 @@ def simulate(  # noqa: C901, PLR0915 (the effects in their documented order, eac
 
     if p.dropout_rate and max(p.dropout_rate) > 0 and s > 0 and p.on("dropout"):
         invalid |= dropout_mask(out, p, rng)
+    if p.hole_coef and p.on("appearance"):
+        invalid |= appearance_holes(z, K, rgb, p, rng, s, T_world_cam)
     if p.on("grazing"):
         invalid |= cos_t < f32(np.cos(np.radians(p.grazing_max_deg)))
     if p.on("range"):
@@ -432,6 +486,29 @@ def distortion_field(shape: tuple[int, int], params: KinectV1Params, rng: np.ran
         return field[:h, :w]
     big = cv2.resize(field, ((cw - 1) * step + 1, (ch - 1) * step + 1), interpolation=cv2.INTER_LINEAR)
     return big[:h, :w]
+
+
+def appearance_holes(depth_m: np.ndarray, K: np.ndarray, rgb: np.ndarray | None, params: KinectV1Params,
+                     rng: np.random.Generator, noise_scale: float = 1.0,
+                     T_world_cam: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool: the appearance term's holes, eta + hole_noise * g > 0 on pixels with a surface
+    (simloc.sensors.hole_model). g is a unit Gaussian field correlated over `hole_cell_px` pixels,
+    scaled by noise_scale as well (0: deterministic, no random draw)."""
+    z = np.asarray(depth_m, np.float32)
+    if rgb is not None and np.shape(rgb) != z.shape + (3,):
+        raise ValueError(f"kinect_v1: rgb shape {np.shape(rgb)} != depth shape {z.shape} + (3,)")
+    cos_t = incidence_cos(z, K) if "grazing" in params.hole_features else None
+    surface = None
+    if "surface" in params.hole_features:
+        if T_world_cam is None:
+            raise ValueError("kinect_v1: the hole feature 'surface' needs the frame's pose (T_world_cam)")
+        surface = load_hole_map(params.hole_map).frequency(z, K, T_world_cam)
+    shadow = shadow_mask(z, float(K[0, 0]), params.baseline_m) if "shadow" in params.hole_features else None
+    eta = hole_index(hole_features(z, rgb, cos_t, params.hole_features, surface, shadow), params.hole_coef)
+    amp = float(params.hole_noise) * float(noise_scale)
+    if amp > 0:
+        eta += np.float32(amp) * correlated_normal(z.shape, int(params.hole_cell_px), rng)
+    return (eta > 0) & (z > 0)
 
 
 def dropout_mask(depth_m: np.ndarray, params: KinectV1Params, rng: np.random.Generator) -> np.ndarray:
@@ -494,8 +571,24 @@ class KinectV1Sensor(SensorModel):
         d.update(c)
         return d
 
+    def needs_view_color(self) -> bool:
+        """Whether `depth` reads the ideal colour of the depth camera's view (the appearance term's
+        colour features)."""
+        p = self.depth_params
+        return bool(p.hole_coef) and p.on("appearance") and bool(set(p.hole_features) & set(COLOUR_FEATURES))
+
     def depth(self, depth_m: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
-        return simulate(depth_m, ctx.K_depth, self.depth_params, rng, ctx.material_flags)
+        p = self.depth_params
+        rgb = None
+        if self.needs_view_color():
+            rgb = ctx.rgb
+            if rgb is None and ctx.render_view is not None and ctx.T_world_cam is not None:
+                rgb = ctx.render_view(ctx.T_world_cam, ctx.K_depth)[0]  # an unregistered rig: the depth view's colour
+            if rgb is None:
+                raise ParameterError("kinect_v1: the appearance hole term's colour features need the ideal colour "
+                                     "of the depth camera's view, and this pipeline has none (switch it off with "
+                                     "off=appearance)")
+        return simulate(depth_m, ctx.K_depth, p, rng, ctx.material_flags, rgb, ctx.T_world_cam)
 
     def color(self, rgb: np.ndarray, ctx: FrameContext, rng: np.random.Generator) -> np.ndarray:
         return simulate_color(rgb, ctx, self.color_params, rng)

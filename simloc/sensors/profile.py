@@ -4,6 +4,7 @@
 
     {"format": "simloc-sensor-profile/1", "sensor": "kinect_v1",
      "params": {"distortion_sd": 0.0012, ...},      # KinectV1Params fields; the rest keep defaults
+                                                    # (a relative hole_map is a file beside the profile)
      "source": {...}, "measured": {...}}            # what it was fitted on, and how well (free form)
 """
 
@@ -68,6 +69,9 @@ def read_profile(path: str | Path, sensor: str | None = None) -> tuple[str, dict
             raise ProfileError(f"{path}: field params.{key} is not a {name} parameter; known: "
                                f"{', '.join(sorted(defaults))}")
         _check_value(path, key, value)
+    params = dict(params)
+    if isinstance(params.get("hole_map"), str) and not Path(params["hole_map"]).is_absolute():
+        params["hole_map"] = str(path.parent / params["hole_map"])  # a file beside the profile
     try:
         get_sensor(name, **params)
     except (ParameterError, ValueError) as e:
@@ -76,8 +80,11 @@ def read_profile(path: str | Path, sensor: str | None = None) -> tuple[str, dict
 
 
 def write_profile(path: str | Path, sensor: str, params: dict, source: dict, measured: dict) -> None:
-    """Write a profile atomically (its params are checked by reading it back first, in memory)."""
-    get_sensor(sensor, **params)
+    """Write a profile atomically (its params are checked first; a relative hole_map lies beside it)."""
+    check = dict(params)
+    if isinstance(check.get("hole_map"), str) and not Path(check["hole_map"]).is_absolute():
+        check["hole_map"] = str(Path(path).parent / check["hole_map"])
+    get_sensor(sensor, **check)
     atomic_write_json(Path(path), {"format": PROFILE_FORMAT, "sensor": sensor, "params": params,
                                    "source": source, "measured": measured})
 

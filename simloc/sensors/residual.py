@@ -19,6 +19,7 @@ from simloc.sensors.kinect_v1 import incidence_cos
 
 DEPTH_BINS = tuple((0.5 + 0.5 * i, 1.0 + 0.5 * i) for i in range(6))  # 0.5-3.5 m in 0.5 m bins
 ANGLE_BINS = ((0, 30), (30, 50), (50, 65), (65, 75), (75, 90))  # incidence angle, degrees
+LUMA_BINS = ((0.0, 0.15), (0.15, 0.3), (0.3, 0.5), (0.5, 0.75), (0.75, 1.0))  # reference colour's Rec. 601 luma
 VARIOGRAM_LAGS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96)  # px
 OUTLIER_M = 0.10  # residuals beyond this are the twin's mistakes (missing or extra surface), not noise
 STEP_DEPTHS = (1.0, 1.5, 2.0, 2.6, 3.2)
@@ -158,9 +159,10 @@ class FrameMasks:
     edge: np.ndarray
     shadow: np.ndarray
     lit: np.ndarray
+    luma_bin: np.ndarray | None = None  # (H, W) int8 by LUMA_BINS when the reference has a colour
 
 
-def frame_masks(ref: np.ndarray, K: np.ndarray, right_columns: int = 8) -> FrameMasks:
+def frame_masks(ref: np.ndarray, K: np.ndarray, right_columns: int = 8, rgb: np.ndarray | None = None) -> FrameMasks:
     covered = (ref > 0) & valid_region(ref.shape, right_columns)
     db = np.full(ref.shape, -1, np.int8)
     for i, (lo, hi) in enumerate(DEPTH_BINS):
@@ -170,7 +172,14 @@ def frame_masks(ref: np.ndarray, K: np.ndarray, right_columns: int = 8) -> Frame
     for i, (lo, hi) in enumerate(ANGLE_BINS):
         ab[covered & (ang >= lo) & (ang < hi)] = i
     shadow, lit = shadow_sides(ref)
-    return FrameMasks(covered, db, ab, depth_edges(ref) & covered, shadow & covered, lit & covered)
+    lb = None
+    if rgb is not None:
+        f = np.asarray(rgb, np.float32) / 255.0
+        y = 0.299 * f[..., 0] + 0.587 * f[..., 1] + 0.114 * f[..., 2]
+        lb = np.full(ref.shape, -1, np.int8)
+        for i, (lo, hi) in enumerate(LUMA_BINS):
+            lb[covered & (y >= lo) & ((y < hi) | (hi >= 1.0))] = i
+    return FrameMasks(covered, db, ab, depth_edges(ref) & covered, shadow & covered, lit & covered, lb)
 
 
 class Accumulator:
@@ -208,6 +217,9 @@ class Accumulator:
         self._count("off_edge", holes, m.covered & ~m.edge)
         self._count("shadow", holes, m.shadow)
         self._count("lit", holes, m.lit)
+        if m.luma_bin is not None:
+            for i in range(len(LUMA_BINS)):
+                self._count(("luma", i), holes, m.luma_bin == i)
         if variogram:
             r[~m.covered] = np.nan
             self.gammas.append(semivariogram(remove_plane(r, ref)))
@@ -223,7 +235,8 @@ class Accumulator:
 
     def summary(self) -> dict:
         """bias_mm / sd_mm per depth bin (median and IQR/1.349 of the residual), hole rates (share of
-        covered pixels with no depth) overall, per depth bin, per incidence angle, within
+        covered pixels with no depth) overall, per depth bin, per incidence angle, per luma of the
+        reference's colour (NaN without one), within
         EDGE_RADIUS px of a discontinuity and away from one, on the shadow and the lit side;
         variogram of the plane-removed inverse-depth residual and its fit; quantisation steps;
         mean hole-mask IoU against the other sensor when given."""
@@ -236,6 +249,7 @@ class Accumulator:
         out["hole_rate"] = self.rate("all")
         out["hole_rate_depth"] = [self.rate(("depth", i)) for i in range(len(DEPTH_BINS))]
         out["hole_rate_angle"] = [self.rate(("angle", i)) for i in range(len(ANGLE_BINS))]
+        out["hole_rate_luma"] = [self.rate(("luma", i)) for i in range(len(LUMA_BINS))]
         for k in ("edge", "off_edge", "shadow", "lit"):
             out[f"hole_rate_{k}"] = self.rate(k)
         g = np.nanmedian(np.stack(self.gammas), axis=0) if self.gammas else np.full(len(VARIOGRAM_LAGS), np.nan)

@@ -15,7 +15,8 @@ from tests.simloc.test_degrade import depth_bytes, make_dataset
 
 FITTED = {"noise_gain_depths": [1.0, 3.0], "noise_gain": [1.5, 2.0], "distortion_sd": 0.001,
           "distortion_length_px": 30.0, "dropout_depths": [2.0], "dropout_rate": [0.05],
-          "edge_jump_px": 4.0, "off": ["shadows"]}
+          "edge_jump_px": 4.0, "off": ["shadows"], "hole_features": ["dark", "depth"],
+          "hole_coef": [-2.0, 1.0, 0.3], "hole_noise": 0.5, "hole_cell_px": 6}
 
 
 def _write(path, obj) -> str:
@@ -46,6 +47,15 @@ BAD = [
     ("object value", {**GOOD, "params": {"distortion_sd": {"a": 1}}}, "field params.distortion_sd"),
     ("rejected value", {**GOOD, "params": {"noise_gain_depths": [1.0, 2.0], "noise_gain": [1.0]}},
      "field params"),
+    ("hole_coef of the wrong length", {**GOOD, "params": {"hole_features": ["dark"], "hole_coef": [1.0]}},
+     "needs 2 numbers"),
+    ("unknown hole feature", {**GOOD, "params": {"hole_features": ["shiny"], "hole_coef": [1.0, 1.0]}},
+     "hole_features"),
+    ("hole_features not names", {**GOOD, "params": {"hole_features": [1, 2], "hole_coef": [0.0, 1.0, 1.0]}},
+     "hole_features"),
+    ("hole_noise above 1", {**GOOD, "params": {"hole_noise": 2.0}}, "hole_noise"),
+    ("NaN hole_coef", {**GOOD, "params": {"hole_features": ["dark"], "hole_coef": [1.0, float("nan")]}},
+     "field params.hole_coef"),
 ]
 
 
