@@ -122,6 +122,16 @@ CASES = [
     ("render {R} --sensor ideal --sensor-param max_depth=abc --out {o}", "--sensor-param max_depth=abc: expected"),
     ("render {R} --sensor-param noequals --out {o}", "--sensor-param expects KEY=VALUE"),
     ("render {R} --sensor-param noise_scale=-1 --out {o}", "noise_scale"),
+    # render: kinect_v1's appearance hole term (issue 19 §1)
+    ("render {R} --sensor-param hole_features=[\"dark\"] --sensor-param hole_coef=[1.0] --out {o}",
+     "hole_coef needs 2 numbers"),
+    ("render {R} --sensor-param hole_features=[\"shiny\"] --sensor-param hole_coef=[0,1] --out {o}",
+     "hole_features must be distinct names"),
+    ("render {R} --sensor-param hole_noise=2 --out {o}", "hole_noise must lie in [0, 1]"),
+    ("render {R} --sensor-param hole_map={i}/afile --out {o}", "afile: not a hole map"),
+    ("render {R} --sensor-param hole_map={i}/nowhere.npz --out {o}", "nowhere.npz: file not found"),
+    ("render {R} --sensor-param hole_features=[\"surface\"] --sensor-param hole_coef=[0,1] --out {o}",
+     "needs hole_map"),
     # render: scenes and mesh options
     ("render --scene no-such-scene --out {o}", "unknown scene 'no-such-scene'"),
     ("render --scene {i}/missing.toml --out {o}", "missing.toml: scene file not found"),

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from simloc.errors import ParameterError
+from simloc.sensors.base import FrameContext, get_sensor
 from simloc.sensors.hole_map import PRIOR_WEIGHT, HoleMap, load_hole_map
 from simloc.sensors.kinect_v1 import DEPTH_EFFECTS, KinectV1Params, simulate
+from simloc.sensors.profile import read_profile, write_profile
 from simloc.sensors.synthetic import K_KINECT, wall
 
 
@@ -77,3 +79,23 @@ def test_surface_feature_puts_the_holes_where_the_map_says(tmp_path):
     assert (got & holes).sum() / (got | holes).sum() > 0.9
     with pytest.raises(ValueError, match="pose"):
         simulate(ref, K_KINECT, p, np.random.default_rng(0))
+
+
+def test_profile_finds_its_hole_map_beside_it_from_any_folder(tmp_path, monkeypatch):
+    views = [(r, h, r > 0, K_KINECT, _pose(x)) for x in (-0.2, 0.0) for r, h in [_patch_holes(_pose(x))]]
+    folder = tmp_path / "profiles"
+    folder.mkdir()
+    HoleMap.build(views).save(folder / "p.holes.npz")
+    params = {"hole_features": ["surface", "depth"], "hole_coef": [-1.0, 1.0, 0.1], "hole_map": "p.holes.npz"}
+    write_profile(folder / "p.json", "kinect_v1", params, {}, {})
+    monkeypatch.chdir(tmp_path)  # not the profile's folder
+    _, back = read_profile(folder / "p.json")
+    assert back["hole_map"] == str(folder / "p.holes.npz") and back["hole_coef"] == params["hole_coef"]
+    sensor = get_sensor("kinect_v1", **back)
+    ref, _ = _patch_holes(_pose(0.1))
+    ctx = FrameContext(K_depth=K_KINECT, T_world_cam=_pose(0.1))
+    a = sensor.depth(ref, ctx, np.random.default_rng(0))
+    b = simulate(ref, K_KINECT, KinectV1Params(hole_features=("surface", "depth"), hole_coef=(-1.0, 1.0, 0.1),
+                                               hole_map=str(folder / "p.holes.npz")),
+                 np.random.default_rng(0), T_world_cam=_pose(0.1))
+    assert a.tobytes() == b.tobytes()
