@@ -193,10 +193,11 @@ def fit_kinect_v1(frames: list[Frame], seed: int = 0, base: KinectV1Params | Non
         f"grazing_max_deg {p.grazing_max_deg}, shadows {'off' if 'shadows' in p.off else 'on'} "
         f"(IoU {best:.3f} before dropout)")
 
-    if frames and all(f.rgb is not None for f in frames):
+    native = tuple(reversed(KinectV1Sensor.native_size))
+    if frames and all(f.rgb is not None and f.ref.shape == native for f in frames):
         p, notes_app = fit_appearance(frames, p, seed, log=log)
-    else:
-        notes_app = {"skipped": "the frames carry no reference colour"}
+    else:  # its pixel-sized features are defined on the native grid
+        notes_app = {"skipped": "the frames carry no reference colour or are not at the native 640 x 480"}
 
     # dropout per depth bin: fill the hole rate of each bin up to the real one
     rates = np.zeros(len(DEPTH_BINS))
