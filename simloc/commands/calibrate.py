@@ -60,7 +60,9 @@ def add_arguments(p) -> None:
                    help="test: fuse the training split, measure the test split; all: fuse every other block of "
                         "50 frames and measure the blocks between, both ways (every frame measured through a "
                         "twin fused without it); with --twin: the frames measured")
-    g.add_argument("--out", default=None, metavar="PROFILE.json", help="the fitted sensor profile (required)")
+    g.add_argument("--out", default=None, metavar="PROFILE.json",
+                   help="the fitted sensor profile (required); with one twin (--split test or --twin) its hole "
+                        "map goes beside it as PROFILE.holes.npz")
     g.add_argument("--table", default=None, metavar="TABLE.md", help="also write the comparison as Markdown")
     g.add_argument("--every", type=integer(1, 10_000), default=4, help="measure every N-th frame")
     g.add_argument("--no-control", action="store_true",
