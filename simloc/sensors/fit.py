@@ -14,7 +14,8 @@ its evaluation frames apart):
 3. the appearance hole term (`hole_features`, `hole_coef`, `hole_noise`; simloc.sensors.hole_model)
    when the frames carry the reference's colour: a probit model of the real holes on the pixels the
    geometric mechanisms leave, then the blob field's noise (from APPEARANCE_NOISE) and the intercept
-   that give the largest hole-mask IoU at the real hole rate;
+   that give the largest hole-mask IoU at the real hole rate; tried with the geometric edge holes,
+   shadows and grazing cut handed to the term in turn (APPEARANCE_BASES), the best IoU kept;
 4. `dropout_rate` per depth bin, so that the hole rate of every bin matches the real one;
 5. `noise_gain` per depth bin, so that the residual's robust sd of every bin matches the real one
    (the variance is taken as linear in the gain squared and corrected twice).
