@@ -354,12 +354,17 @@ def add_study_parser(sub, formatter_class) -> None:
     study_doc = study_module.__doc__.split("\n\n")[0]
     s = sub.add_parser("study", help="depth-quality study: train and evaluate models under depth conditions",
                        formatter_class=formatter_class, description=study_doc)
-    s.add_argument("--data", default=None, help="a simloc dataset (its depth.ideal.png is degraded); "
-                   "required unless --collect")
+    s.add_argument("--data", default=None, help="a simloc dataset (its depth.ideal.png is degraded), or with --twin "
+                   "a recording in the 7-Scenes layout (e.g. real frames); required unless --collect")
+    s.add_argument("--twin", default=None, metavar="TWIN.ply",
+                   help="a digital twin of --data fused from its training frames (simloc reconstruct): the depth of "
+                        "the twin:SENSOR conditions, and with --refine the map of every condition's ICP")
     s.add_argument("--models", default="pointnet_pose,depth_posenet,fusionloc")
     s.add_argument("--depth", default=study_module.DEFAULT_DEPTH,
-                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near]; a dose axis: "
-                        "kinect_v1@0,0.5,1,2,4,8")
+                   help="comma-separated conditions NAME[@NOISE][:EFFECT=off,...][:near][:profile=PATH]; a dose "
+                        "axis: kinect_v1@0,0.5,1,2,4,8; with --twin: real (the depth as captured) and "
+                        "twin:CONDITION (the twin's depth at each frame's pose through that sensor), e.g. "
+                        "real,twin:ideal,twin:kinect_v1@2,twin:kinect_v1:profile=P.json,twin:stereo")
     s.add_argument("--labels", default="exact",
                    help="training labels: exact and/or drift:<N>cm,<M>deg (smooth drift along each training "
                         "sequence; evaluated against exact poses), e.g. exact,drift:5cm,2deg")
@@ -403,7 +408,8 @@ def cmd_study(a) -> int:
             acquire(a.out, "fusionloc study --out", shared=shard is not None):
         path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
                                       workers_degrade=a.degrade_workers, labels=a.labels,
-                                      reference=a.reference or "ideal", refine=a.refine, shard=a.shard)
+                                      reference=a.reference or "ideal", refine=a.refine, shard=a.shard,
+                                      twin=a.twin)
     if a.shard and study_module.parse_shard(a.shard)[1] > 1:
         print(f"shard {a.shard} done; when every shard is, run: fusionloc study --collect {a.out}")
         return 0

@@ -24,7 +24,15 @@ from pathlib import Path
 import numpy as np
 
 from fusionloc.errors import ConfigError
-from simloc.format import atomic_write_json, read_pose, read_split, write_pose
+from simloc.format import (
+    atomic_write_json,
+    read_pose,
+    read_split,
+    sequence_dir_name,
+    split_sequences,
+    world_frame_of,
+    write_pose,
+)
 
 
 @dataclass(frozen=True)
@@ -145,7 +153,13 @@ def make_label_dataset(src: Path, cond: LabelCondition, out: Path, seed: int = 0
             drifted = drift_poses(np.stack([read_pose(p) for p in poses]), cond.drift_m, cond.drift_deg, seed, s)
             for p, T in zip(poses, drifted):
                 write_pose(dst_dir / p.name, T)
-    m = json.loads((src / "manifest.json").read_text())
+    if (src / "manifest.json").is_file():
+        m = json.loads((src / "manifest.json").read_text())
+    else:  # a recording without one (the real 7-Scenes): the drifted copy keeps its world frame
+        seqs = split_sequences(src, "all")
+        m = {"seed": 0, "sequences": seqs, "scene": src.resolve().name, "world_frame": world_frame_of(src),
+             "frames_per_sequence": {str(s): len(list((src / sequence_dir_name(s)).glob("frame-*.pose.txt")))
+                                     for s in seqs}}
     m["labels"] = {"train": cond.label, "test": "exact", "drift_m": cond.drift_m, "drift_deg": cond.drift_deg,
                    "seed": seed, "model": "fusionloc.experiments.labels.drift_poses"}
     m["labels_from"] = str(src.resolve())

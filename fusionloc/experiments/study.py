@@ -15,6 +15,11 @@ Conditions: `NAME[@NOISE_SCALE][:EFFECT=off[,EFFECT=off...]][:near][:profile=PAT
 a dose axis `kinect_v1@0,0.5,1,2,4,8`. Labels (`--labels exact,drift:5cm,2deg`): training poses exact or
 drifting smoothly (fusionloc.experiments.labels); the test poses are always exact.
 `--refine icp` adds the errors after ICP against a map of each condition's training frames.
+
+On a real recording (`--twin TWIN.ply`, fusionloc.experiments.study_twin): `real` is the dataset as
+captured, `twin:SPEC` (SPEC in the grammar above: `twin:ideal`, `twin:kinect_v1@2`,
+`twin:kinect_v1:profile=PATH`, `twin:stereo`) keeps every frame's colour and pose and takes its depth
+from the twin drawn at that pose through that sensor; ICP then aligns to the twin itself.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ from fusionloc.evaluation.refine import IcpConfig, load_or_build_map
 from fusionloc.experiments.labels import LabelCondition, make_label_dataset, parse_labels
 from fusionloc.experiments.runs import check_models, train_and_evaluate
 from fusionloc.experiments.study_results import METRIC_KEYS, REFINED_KEYS, collect_rows, selection_of, write_results
+from fusionloc.experiments.study_twin import make_twin_dataset, read_twin, twin_row
 from fusionloc.training.train import TrainConfig
 from simloc.format import (
     atomic_write_json,
@@ -62,24 +68,56 @@ class DepthCondition:
     off: list = field(default_factory=list)
     near_mode: bool = False
     profile: str | None = None  # a sensor profile (simloc calibrate --recording), 'kinect_v1:profile=PATH'
+    source: str = "ideal"  # whose depth: "ideal" (the dataset's, degraded), "real" (as captured), "twin"
 
     @property
     def slug(self) -> str:
         return re.sub(r"[^A-Za-z0-9_.@=-]+", "_", self.label.replace(":", "_").replace(",", "_"))
 
+    @property
+    def text(self) -> str:
+        """The condition written canonically (parse_condition(c.text) == c)."""
+        from simloc.sensors.spec import format_sensor_spec
+
+        if self.source == "real":
+            return REAL
+        params = {"off": self.off, "near_mode": self.near_mode, "profile": self.profile}
+        if self.noise_scale is not None:
+            params["noise_scale"] = self.noise_scale
+        return (TWIN_PREFIX if self.source == "twin" else "") + format_sensor_spec(self.sensor, params)
+
+
+REAL = "real"  # the dataset's depth as it is (a real recording's: as captured)
+TWIN_PREFIX = "twin:"  # 'twin:SPEC': the digital twin's depth at each frame's pose, through sensor SPEC
+
 
 def parse_condition(text: str) -> DepthCondition:
-    """'kinect_v1@2:shadows=off,grazing=off' -> DepthCondition (grammar: simloc.sensors.spec)."""
+    """'kinect_v1@2:shadows=off,grazing=off' -> DepthCondition (grammar: simloc.sensors.spec);
+    'real' -> the depth as it is; 'twin:SPEC' -> the twin's depth through sensor SPEC."""
+    text = text.strip()
+    if text == REAL:
+        return DepthCondition(label=REAL, sensor=REAL, source="real")
+    if text.startswith(TWIN_PREFIX):
+        spec = text[len(TWIN_PREFIX):]
+        if spec == REAL or spec.startswith(TWIN_PREFIX) or not spec:
+            raise StudyError(f"depth condition {text!r}: expected twin:SENSOR (e.g. twin:ideal, twin:kinect_v1@2, "
+                             "twin:kinect_v1:profile=PATH, twin:stereo)")
+        cond = _parse_sensor_condition(spec, text)
+        cond.label, cond.source = text, "twin"
+        return cond
+    return _parse_sensor_condition(text, text)
+
+
+def _parse_sensor_condition(text: str, label: str) -> DepthCondition:
     from simloc.sensors import sensor_names
     from simloc.sensors.spec import parse_sensor_spec
 
-    text = text.strip()
     try:
         name, params = parse_sensor_spec(text)
     except ValueError as e:
-        raise StudyError(f"depth condition: {e}") from None
+        raise StudyError(f"depth condition {label!r}: {e}") from None
     if name not in sensor_names():
-        raise StudyError(f"depth condition {text!r}: unknown sensor {name!r}; known: {', '.join(sensor_names())}")
+        raise StudyError(f"depth condition {label!r}: unknown sensor {name!r}; known: {', '.join(sensor_names())}")
     cond = DepthCondition(label=text, sensor=name, noise_scale=params.get("noise_scale"),
                           off=list(params.get("off", [])), near_mode=bool(params.get("near_mode")),
                           profile=params.get("profile"))
@@ -90,13 +128,13 @@ def parse_condition(text: str) -> DepthCondition:
         try:
             read_profile(cond.profile, name)
         except SimlocError as e:
-            raise StudyError(f"depth condition {text!r}: {e}") from None
+            raise StudyError(f"depth condition {label!r}: {e}") from None
     if cond.noise_scale is not None and cond.noise_scale < 0:
-        raise StudyError(f"depth condition {text!r}: noise scale must be >= 0")
+        raise StudyError(f"depth condition {label!r}: noise scale must be >= 0")
     if name == "stereo" and (cond.noise_scale is not None or cond.off or cond.near_mode):
-        raise StudyError(f"depth condition {text!r}: stereo takes no noise scale or effect switches")
+        raise StudyError(f"depth condition {label!r}: stereo takes no noise scale or effect switches")
     if name == "external":  # its dir=/fn= source cannot be given in a condition: fail before degrading
-        raise StudyError(f"depth condition {text!r}: the external sensor needs --sensor-param dir=... or "
+        raise StudyError(f"depth condition {label!r}: the external sensor needs --sensor-param dir=... or "
                          "fn=..., which a study condition cannot pass; make that dataset with `simloc degrade "
                          "--sensor external --sensor-param dir=PRED` and train on it")
     return cond
@@ -109,8 +147,16 @@ def _run(cmd: list[str]) -> None:
         raise StudyError(f"`{' '.join(cmd)}` failed: {p.stderr.strip().splitlines()[-1] if p.stderr else p.returncode}")
 
 
-def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: int = 2) -> Path:
-    """The source dataset under a depth condition, made once (a finished one is reused)."""
+def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: int = 2,
+                           twin: Path | None = None) -> Path:
+    """The source dataset under a depth condition, made once (a finished one is reused); `real` is
+    `src` itself, `twin:...` needs `twin` (fusionloc.experiments.study_twin)."""
+    if cond.source == "real":
+        return src
+    if cond.source == "twin":
+        if twin is None:
+            raise StudyError(f"depth condition {cond.label!r} needs --twin TWIN.ply")
+        return make_twin_dataset(src, twin, cond, out.parent, out, workers)
     manifest = out / "manifest.json"
     if manifest.is_file() and json.loads(manifest.read_text()).get("complete"):
         return out
@@ -170,14 +216,39 @@ def _cell_dir(out: Path, cond: DepthCondition, lab: LabelCondition, model: str, 
     return out / "runs" / name / model / f"seed{seed}"
 
 
+def check_sources(src: Path, conds: list[DepthCondition], twin: str | Path | None) -> Path | None:
+    """What each condition's depth is made from exists, before anything is made: a simloc dataset
+    with ideal depth for the sensor conditions; a twin of this recording (checked by read_twin) for
+    `twin:...`. Returns the twin's path (None without one)."""
+    degraded = [c.label for c in conds if c.source == "ideal"]
+    if degraded and not (src / "manifest.json").is_file():
+        raise StudyError(f"{src}: not a simloc dataset (no manifest.json), so it has no ideal depth to degrade "
+                         f"for {', '.join(repr(c) for c in degraded)}; on a recording write twin:{degraded[0]} "
+                         "(the twin's depth through that sensor, with --twin TWIN.ply) or real")
+    need = [c.label for c in conds if c.source == "twin"]
+    if need and twin is None:
+        raise StudyError(f"depth condition {need[0]!r} needs --twin TWIN.ply (a digital twin of --data fused from "
+                         "its training frames: simloc reconstruct --data DATA --split train --out TWIN.ply)")
+    if twin is None:
+        return None
+    for split in ("train", "test"):
+        split_sequences(src, split)  # a 7-Scenes layout: both split files (DatasetFormatError naming the file)
+    read_twin(twin, src)
+    return Path(twin)
+
+
 def run_study(data: str | Path, models: list[str], conditions: list[str], base: TrainConfig, seeds: int = 1,
               out: str | Path = "runs/study", workers_degrade: int = 2, labels: str = "exact",
-              reference: str | None = "ideal", refine: str | None = None, shard: str | None = None) -> Path:
+              reference: str | None = "ideal", refine: str | None = None, shard: str | None = None,
+              twin: str | Path | None = None) -> Path:
     """Run (or continue) a study, or with `shard` 'I/N' its I-th share of the cells; returns the
-    path of results.csv (written when the study is not sharded; see `collect_study`)."""
+    path of results.csv (written when the study is not sharded; see `collect_study`).
+
+    twin: a digital twin of `data` (fusionloc.experiments.study_twin): the source of `twin:...`
+    conditions' depth and, with `refine`, the map every condition's ICP aligns to."""
     src = Path(data)
-    if not (src / "manifest.json").is_file():
-        raise StudyError(f"{src}: not a simloc dataset (no manifest.json); a study degrades its ideal depth")
+    if not src.is_dir():
+        raise StudyError(f"--data {src}: {'not a folder' if src.exists() else 'folder not found'}")
     if seeds < 1:
         raise StudyError(f"--seeds must be at least 1, got {seeds}")
     check_models(models)
@@ -188,6 +259,9 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     conds = [parse_condition(c) for c in conditions]
     if len({c.slug for c in conds}) != len(conds):
         raise StudyError("depth conditions repeat")
+    twin = check_sources(src, conds, twin)
+    if reference == "ideal" and "ideal" not in conditions and "twin:ideal" in conditions:
+        reference = "twin:ideal"  # on a recording, ideal depth is the twin's
     if reference is not None and reference not in conditions:
         reference = None if reference == "ideal" else reference
         if reference is not None:
@@ -197,7 +271,8 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
     check_output_dir(out)
     out = Path(out)
     spec = {"data": str(src.resolve()), "models": models, "depth": conditions, "labels": [lab.label for lab in labs],
-            "reference": reference, "refine": refine, "seeds": seeds, "train": base.to_dict()}
+            "reference": reference, "refine": refine, "seeds": seeds, "train": base.to_dict(),
+            "twin": str(twin.resolve()) if twin else None}
     spec = json.loads(json.dumps(spec))  # as stored (tuples as lists), to compare with a study.json
     check_same_study(out / "study.json", spec)
     out.mkdir(parents=True, exist_ok=True)
@@ -209,15 +284,18 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
         key = (cond.slug, lab.slug)
         if key not in datasets:
             with _dataset_lock(out, cond.slug):
-                ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade)
+                ds = make_condition_dataset(src, cond, out / "datasets" / cond.slug, workers_degrade, twin)
+                extra = twin_row(ds) if cond.source == "twin" else {}
                 ds = make_label_dataset(ds, lab, out / "datasets" / f"{cond.slug}__labels_{lab.slug}", base.seed)
                 icp_map = None
-                if refine:
-                    icp_map = ds.parent / f"{ds.name}.icp_map.ply"
+                if refine and twin is not None:
+                    icp_map = twin  # every condition aligns to the same map: the twin
+                elif refine:
+                    icp_map = out / "datasets" / f"{ds.name}.icp_map.ply"
                     if not icp_map.is_file():
                         load_or_build_map(None, ds, IcpConfig(), None, base.progress).save(icp_map)
-            datasets[key] = (ds, valid_depth_fraction(ds), icp_map)
-        ds, valid, icp_map = datasets[key]
+            datasets[key] = (ds, valid_depth_fraction(ds), icp_map, extra)
+        ds, valid, icp_map, extra = datasets[key]
         run = _cell_dir(out, cond, lab, model, seed)
         with contextlib.ExitStack() as claim:  # a cell is run by one process at a time
             try:
@@ -225,7 +303,7 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
             except FolderLockedError as e:  # another process runs this cell: leave it to that one
                 log.warning("%s: skipped, %s", run.relative_to(out), str(e).split(": ", 1)[-1].split(";")[0])
                 continue
-            _run_cell(out, run, ds, model, base, seed, cond, lab, valid, refine, icp_map)
+            _run_cell(out, run, ds, model, base, seed, cond, lab, valid, refine, icp_map, extra)
         if n_shard == 1:
             write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
     if n_shard == 1:
@@ -234,7 +312,8 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
 
 
 def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, seed: int, cond: DepthCondition,
-              lab: LabelCondition, valid: float, refine: str | None, icp_map: Path | None) -> None:
+              lab: LabelCondition, valid: float, refine: str | None, icp_map: Path | None,
+              extra: dict | None = None) -> None:
     """Train and evaluate one (condition, labels, model, seed) cell into `run` (a finished one is
     skipped by train_and_evaluate); writes row.json."""
     cfg = copy.deepcopy(base)
@@ -244,7 +323,7 @@ def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, see
            **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
            "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
            "frames_test": metrics.get("frames"), "run": str(run.relative_to(out)),
-           **selection_of(metrics)}
+           **selection_of(metrics), **(extra or {})}
     if refine:
         ev = run / "eval_test_icp"
         if (ev / "metrics.json").is_file():
@@ -259,11 +338,11 @@ def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, see
 
 STUDY_FIELDS = {"models": list, "depth": list, "seeds": int}
 STUDY_OPTIONAL = {"data": str, "labels": list, "reference": (str, type(None)), "refine": (str, type(None)),
-                  "train": dict}
+                  "train": dict, "twin": (str, type(None))}
 
 
 # study.json fields that make two runs into one folder one study (the rest may differ between shards)
-SAME_STUDY = ("data", "models", "depth", "labels", "refine", "seeds")
+SAME_STUDY = ("data", "models", "depth", "labels", "refine", "seeds", "twin")
 TRAIN_FREE = ("progress", "workers", "device", "out", "resume", "force", "data", "model")
 
 
@@ -337,13 +416,13 @@ def split_conditions(text: str) -> list[str]:
     previous condition."""
     from simloc.sensors import sensor_names
 
-    names = set(sensor_names())
+    names = set(sensor_names()) | {REAL, TWIN_PREFIX[:-1]}
     out: list[str] = []
     for tok in (t.strip() for t in text.split(",")):
         if not tok:
             continue
-        if out and re.fullmatch(r"[0-9]*\.?[0-9]+", tok) and re.fullmatch(r"[A-Za-z0-9_]+@[0-9.]+", out[-1]):
-            out.append(f"{out[-1].split('@')[0]}@{tok}")  # a dose axis: kinect_v1@0,0.5,1,2
+        if out and re.fullmatch(r"[0-9]*\.?[0-9]+", tok) and re.fullmatch(r"(twin:)?[A-Za-z0-9_]+@[0-9.]+", out[-1]):
+            out.append(f"{out[-1].rsplit('@', 1)[0]}@{tok}")  # a dose axis: kinect_v1@0,0.5,1,2
         elif out and re.split(r"[@:]", tok, maxsplit=1)[0] not in names:
             out[-1] += "," + tok
         else:

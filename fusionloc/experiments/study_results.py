@@ -18,13 +18,13 @@ import numpy as np
 from scipy import stats
 
 from fusionloc.evaluation.report import TEST_MARK, table_notes
-from simloc.format import atomic_write_text
+from simloc.format import atomic_write_json, atomic_write_text
 
 METRIC_KEYS = ["median_translation_m", "median_rotation_deg", "mean_translation_m", "mean_rotation_deg",
                "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg"]
 REFINED_KEYS = ["refined_median_translation_m", "refined_median_rotation_deg", "refined_within_5cm_5deg",
                 "refined_success_median_translation_m", "refined_success_median_rotation_deg", "refine_converged"]
-RESULT_COLUMNS = ["model", "depth", "labels", "seed", *METRIC_KEYS, *REFINED_KEYS, "valid_depth",
+RESULT_COLUMNS = ["model", "depth", "labels", "seed", *METRIC_KEYS, *REFINED_KEYS, "valid_depth", "twin_no_surface",
                   "mean_position_baseline_m", "frames_test", "val_split", "model_selection_on_test", "run"]
 TABLE_METRICS = [("median_translation_m", "median translation error (m)", "{:.3f}"),
                  ("median_rotation_deg", "median rotation error (deg)", "{:.2f}"),
@@ -79,6 +79,10 @@ def _fmt(mean, half, n, f):
     return f"{f.format(mean)} ± {f.replace('+', '').format(half)} (n={n})"
 
 
+def _pct(v: float) -> str:
+    return "-" if not np.isfinite(v) else f"{100 * v:.0f} %"
+
+
 def _difference_cell(d, h, n, f) -> str:
     """A paired difference as 'd ± h (n=N)', bold where its interval excludes 0."""
     text = _fmt(d, h, n, f)
@@ -96,18 +100,24 @@ def results_table(rows: list[dict], conditions: list[str], models: list[str], la
     if chosen:
         out += ["best.pt (the checkpoint evaluated) was selected on: " + "; ".join(chosen) + ".", ""]
     valid = {r["depth"]: _num(r.get("valid_depth")) for r in rows}
+    holes = {r["depth"]: _num(r.get("twin_no_surface")) for r in rows}
+    twin_col = any(np.isfinite(v) for v in holes.values())  # a study on a recording with twin:... conditions
+    if twin_col:
+        out += ["`valid depth`: share of test pixels with depth; `twin: no surface`: share of test pixels where "
+                "the twin has no surface (depth 0 in every twin:... condition).", ""]
     have = {k for r in rows for k, v in r.items() if v not in (None, "") and np.isfinite(_num(v))}
     for key, title, f in TABLE_METRICS:
         if key not in have:
             continue
         for lab in labels:
             out += [f"## {title}, labels {lab}", "",
-                    "| depth | valid depth | " + " | ".join(models) + " |", "|---|---|" + "---|" * len(models)]
+                    "| depth | valid depth | " + ("twin: no surface | " if twin_col else "") + " | ".join(models)
+                    + " |", "|---|---|" + ("---|" if twin_col else "") + "---|" * len(models)]
             for c in conditions:
                 cells = [_fmt(*mean_ci(cell_values(rows, m, c, lab, key).values()), f)
                          + (f" {TEST_MARK}" if _on_test(rows, m, c, lab) else "") for m in models]
-                v = valid.get(c, float("nan"))
-                out.append(f"| {c} | {'-' if not np.isfinite(v) else f'{100 * v:.0f} %'} | " + " | ".join(cells) + " |")
+                hole = f"{_pct(holes.get(c, float('nan')))} | " if twin_col else ""
+                out.append(f"| {c} | {_pct(valid.get(c, float('nan')))} | {hole}" + " | ".join(cells) + " |")
             out.append("")
             if reference and reference in conditions and len(conditions) > 1:
                 out += [f"Difference to `{reference}` (paired by seed):", "",
@@ -165,9 +175,10 @@ def _on_test(rows, model, depth, labels) -> bool:
 
 
 def dose_of(condition: str) -> tuple[str, float] | None:
-    """'kinect_v1@2' -> ('kinect_v1', 2.0): a plain noise-scaled condition lies on a dose axis;
+    """'kinect_v1@2' -> ('kinect_v1', 2.0), 'twin:kinect_v1@2' -> ('twin:kinect_v1', 2.0): a plain
+    noise-scaled condition lies on a dose axis;
     anything with effects switched off, near mode or no scale is categorical (None)."""
-    m = re.fullmatch(r"([A-Za-z0-9_]+)@([0-9.]+)", condition)
+    m = re.fullmatch(r"((?:twin:)?[A-Za-z0-9_]+)@([0-9.]+)", condition)
     return (m.group(1), float(m.group(2))) if m else None
 
 
@@ -306,6 +317,34 @@ def collect_rows(out: Path) -> list[dict]:
     return rows
 
 
+def results_summary(rows: list[dict], conditions: list[str], models: list[str], labels: list[str],
+                    reference: str | None) -> dict:
+    """results.json: every row, and per (model, depth, labels) cell the mean, 95 % half-width and n of
+    every metric, with the difference to the reference paired by seed (null where undefined)."""
+    def num(x):
+        return float(x) if np.isfinite(x) else None
+
+    keys = [k for k in (*METRIC_KEYS, *REFINED_KEYS, "valid_depth", "twin_no_surface")
+            if any(np.isfinite(_num(r.get(k))) for r in rows)]
+    cells = []
+    for c in conditions:
+        for lab in labels:
+            for m in models:
+                if not any(r["model"] == m and r["depth"] == c and r.get("labels", "exact") == lab for r in rows):
+                    continue
+                cell = {"model": m, "depth": c, "labels": lab, "metrics": {}}
+                for k in keys:
+                    mu, h, n = mean_ci(cell_values(rows, m, c, lab, k).values())
+                    entry = {"mean": num(mu), "ci95": num(h), "n": n}
+                    if reference and reference in conditions and c != reference:
+                        d, dh, dn = paired_difference(rows, m, c, reference, lab, k)
+                        entry["minus_reference"] = {"mean": num(d), "ci95": num(dh), "n": dn}
+                    cell["metrics"][k] = entry
+                cells.append(cell)
+    return {"reference": reference, "conditions": conditions, "models": models, "labels": labels,
+            "interval": "95 % Student t over seeds", "cells": cells, "rows": rows}
+
+
 def write_results(out: Path, rows: list[dict], conditions: list[str], models: list[str], labels: list[str],
                   reference: str | None) -> None:
     key = {(c, lab, m): k for k, (c, lab, m) in enumerate((c, lab, m) for c in conditions for lab in labels
@@ -318,5 +357,6 @@ def write_results(out: Path, rows: list[dict], conditions: list[str], models: li
     w.writerows(rows)
     atomic_write_text(out / "results.csv", buf.getvalue())
     atomic_write_text(out / "results.md", results_table(rows, conditions, models, labels, reference))
+    atomic_write_json(out / "results.json", results_summary(rows, conditions, models, labels, reference))
     if rows:
         plot_results(rows, conditions, models, labels, out / "results.png", reference)

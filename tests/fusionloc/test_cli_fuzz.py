@@ -85,6 +85,18 @@ def base(tmp_path_factory):
     (root / "maps" / "other.json").write_text(json.dumps({"format": "simloc-twin", "mesh": "other.ply",
                                                           "world_frame": "scene:elsewhere@0123",
                                                           "source": {"data": "elsewhere"}}))
+    # issue 20 §4: twins given to `fusionloc study --twin` (the box scene is in world frame folder:box, test sequence 3)
+    ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n" \
+          "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
+    box_camera = json.loads((scene / "camera.json").read_text())
+    other_rig = {**box_camera, "depth": {"fx": 50.0, "fy": 50.0, "cx": 40.0, "cy": 30.0}}
+    for name, seqs, camera in (("twin", [1, 2], box_camera), ("leaky", [1, 2, 3], box_camera),
+                               ("rig", [1, 2], other_rig), ("plain", None, None)):
+        (root / "maps" / f"{name}.ply").write_text(ply)
+        if seqs is not None:
+            (root / "maps" / f"{name}.json").write_text(json.dumps(
+                {"format": "simloc-twin", "mesh": f"{name}.ply", "world_frame": "folder:box",
+                 "source": {"data": str(scene), "split": "train", "sequences": seqs}, "camera": camera}))
     for name, text in {"truncated": '{"depth": 5', "typed": json.dumps({"models": ["posenet"], "depth": 7, "seeds": 1}),
                        "seeds0": json.dumps({"models": ["posenet"], "depth": ["ideal"], "seeds": 0})}.items():
         (root / "studies" / name).mkdir(parents=True)
@@ -203,6 +215,27 @@ CASES = [
                             f"{R}/ev"], "only used with --refine icp"),
     ("predict-map-no-refine", ["predict", "--checkpoint", C, "--depth", f"{S}/seq-01/frame-000000.depth.png",
                                "--map", f"{R}/maps/other.ply"], "only used with --refine icp"),
+    # issue 20 §4: depth by counterfactual on a recording (`--twin`), refused before anything is rendered
+    ("study-twin-needed", ["study", "--data", S, "--depth", "real,twin:ideal", "--out", f"{R}/st", *TINY],
+     "depth condition 'twin:ideal' needs --twin TWIN.ply"),
+    ("study-twin-missing", ["study", "--data", S, "--twin", f"{R}/maps/nope.ply", "--depth", "twin:ideal", "--out",
+                            f"{R}/st", *TINY], "nope.ply: file not found"),
+    ("study-twin-folder", ["study", "--data", S, "--twin", f"{R}/maps/adir", "--depth", "twin:ideal", "--out",
+                           f"{R}/st", *TINY], "adir: is a folder"),
+    ("study-twin-garbage", ["study", "--data", S, "--twin", f"{R}/maps/garbage.ply", "--depth", "twin:ideal", "--out",
+                            f"{R}/st", *TINY], "garbage.ply: not a readable triangle mesh"),
+    ("study-twin-plain-mesh", ["study", "--data", S, "--twin", f"{R}/maps/plain.ply", "--depth", "twin:ideal",
+                               "--out", f"{R}/st", *TINY], "plain.ply: not a digital twin"),
+    ("study-twin-leaky", ["study", "--data", S, "--twin", f"{R}/maps/leaky.ply", "--depth", "real,twin:ideal",
+                          "--out", f"{R}/st", *TINY], "fused from sequence(s) [3]"),
+    ("study-twin-rig", ["study", "--data", S, "--twin", f"{R}/maps/rig.ply", "--depth", "twin:ideal", "--out",
+                        f"{R}/st", *TINY], "its depth camera (fx, fy, cx, cy)"),
+    ("study-twin-sensor", ["study", "--data", S, "--twin", f"{R}/maps/twin.ply", "--depth", "real,twin:sonar",
+                           "--out", f"{R}/st", *TINY], "depth condition 'twin:sonar': unknown sensor 'sonar'"),
+    ("study-twin-degrade-real", ["study", "--data", S, "--twin", f"{R}/maps/twin.ply", "--depth", "real,kinect_v1@1",
+                                 "--out", f"{R}/st", *TINY], "no ideal depth to degrade for 'kinect_v1@1'"),
+    ("study-twin-world", ["study", "--data", "{bigc}", "--twin", f"{R}/maps/twin.ply", "--depth", "twin:ideal",
+                          "--out", f"{R}/st", *TINY], "but --data"),
     # issue 23: extra training data
     ("train-extra-is-data", ["train", "--data", S, "--extra-train", S, "--model", "pointnet_pose", "--out",
                              f"{R}/tr", *TINY], "the same folder as --data"),
