@@ -182,6 +182,11 @@ def dose_of(condition: str) -> tuple[str, float] | None:
     return (m.group(1), float(m.group(2))) if m else None
 
 
+def short_label(condition: str) -> str:
+    """A condition as a plot names it: a sensor profile by its file name, not its whole path."""
+    return re.sub(r"profile=[^,:]*?([^/,:]+)(?=$|[,:])", r"profile=\1", condition)
+
+
 def _reference_level(ax, rows, reference, series, key, colours) -> None:
     """The reference condition's mean as a level across the dose panel (dashed, dotted, ... per
     label condition), its interval shaded."""
@@ -264,7 +269,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
                     ax.errorbar(x[ok], y[ok], yerr=e[ok], marker="os^D"[labels.index(lab) % 4], ls="none", capsize=3,
                                 color=colours[models.index(m) % 10],
                                 label=m if len(labels) == 1 else f"{m}, labels {lab}")
-            ax.set_xticks(np.arange(len(named)), named, rotation=25, ha="right", fontsize=8)
+            ax.set_xticks(np.arange(len(named)), [short_label(c) for c in named], rotation=25, ha="right", fontsize=8)
             ax.set_xlim(-0.6, len(named) - 0.4)
             ax.grid(alpha=0.3, axis="y")
             if not dosed:
@@ -272,7 +277,7 @@ def plot_results(rows: list[dict], conditions: list[str], models: list[str], lab
                 if i == 0:
                     ax.legend(fontsize=8)
     fig.suptitle("localisation error against depth quality (bars: 95 % CI over seeds)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.25 / len(keys)))  # room for the title above the first row
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=100)
     plt.close(fig)

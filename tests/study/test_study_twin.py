@@ -24,6 +24,7 @@ from fusionloc.experiments.study import (
     parse_condition,
     split_conditions,
 )
+from fusionloc.experiments.study_results import dose_of, short_label
 from fusionloc.experiments.study_twin import TwinConditionError, read_twin
 from simloc.format import list_sequence_frames, read_camera_json, read_depth_png, read_pose, world_frame_of
 from tests.conftest import run_cli
@@ -108,6 +109,10 @@ def test_condition_grammar_round_trips():
     for t in (f"kinect_v1:profile={prof}", f"twin:kinect_v1:profile={prof}"):
         assert parse_condition(t).profile == prof and parse_condition(t).text == t
     assert parse_condition(f"twin:kinect_v1@profile={prof}").text == f"twin:kinect_v1:profile={prof}"
+    assert short_label(f"twin:kinect_v1:profile={prof}") == "twin:kinect_v1:profile=kinect_v1_redkitchen.json"
+    long = "twin:kinect_v1@1:shadows=off,profile=/a/b.json"
+    assert short_label(long) == "twin:kinect_v1@1:shadows=off,profile=b.json"
+    assert dose_of("twin:kinect_v1@2") == ("twin:kinect_v1", 2.0) and dose_of("twin:kinect_v1") is None
     for bad, msg in (("twin:sonar", "unknown sensor 'sonar'"), ("twin:", "expected twin:SENSOR"),
                      ("twin:real", "expected twin:SENSOR"), ("twin:twin:ideal", "expected twin:SENSOR"),
                      ("twin:stereo@2", "stereo takes no")):
