@@ -370,7 +370,8 @@ def add_study_parser(sub, formatter_class) -> None:
                         "sequence; evaluated against exact poses), e.g. exact,drift:5cm,2deg")
     s.add_argument("--reference", default=None,
                    help="depth condition the others are compared with (paired by seed) in results.md "
-                        "(default: ideal; with --collect: the study's own, or another of its conditions)")
+                        "(default: ideal, or twin:ideal when only that is given; with --collect: the study's own, "
+                        "or another of its conditions)")
     s.add_argument("--refine", choices=["icp"], default=None,
                    help="also report the errors after point-to-plane ICP against a map of the training frames")
     s.add_argument("--seeds", type=numeric(int, 1), default=1,
