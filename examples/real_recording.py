@@ -17,11 +17,25 @@ What it runs (docs/real-recording.md has what it measured on 7-Scenes `redkitche
    `--twin` names one; at the `--icp-budgets` stops best.pt is evaluated with `--refine icp
    --map TWIN` (share within 5 cm / 5 deg, the median error of those, the ICP time per frame).
 
+3. With the twin's views (`--views DIR`: `simloc render --scene TWIN.ply --poses free-space`),
+   `--variants real,real+twin,twin,twin-then-real` trains each variant at the same budgets in
+   optimisation steps (fusionloc.experiments.real_variants says what each trains on):
+   - real+twin: the real frames plus the views in a share `--extra-ratio` of every batch (default
+     15 of 32: 17 real frames and 15 views per batch, so that 350 real frames make 20 steps);
+   - twin: the views only; best.pt is selected on the real held-out validation blocks; no real
+     frame is trained on;
+   - twin-then-real: the twin run's last.pt after `--twin-phase` of the budget (default half),
+     then the real frames for the rest (`--init`); the steps of both phases add up to the budget.
+   Every variant is evaluated on the same real test split, and the tables add the change of each
+   variant against real only, paired by seed, with its interval.
+
 Writes OUT/curve.{csv,json,png} (every stop of every run), OUT/results.{md,csv,json,png}
-(mean and 95 % interval over the seeds per model and budget) and the run folders
-OUT/runs/<model>/seed<k>/ (with steps-<N>/ per stop: links to that stop's best.pt and last.pt,
-eval_test[_icp]/ and eval_test_last/). Resumable: a finished stop is skipped, an interrupted
-run continues from its last.pt.
+(mean and 95 % interval over the seeds per variant, model and budget; OUT/paired.csv the paired
+changes) and the run folders OUT/runs/<model>/seed<k>/ for real only, OUT/runs/<variant>/<model>/
+seed<k>/ for the others (twin-then-real: one folder per budget, twin-<steps of the twin phase>/),
+with steps-<N>/ per stop: links to that stop's best.pt and last.pt, eval_test[_icp]/ and
+eval_test_last/. Resumable: a finished stop is skipped, an interrupted run continues from its
+last.pt.
 """
 
 from __future__ import annotations
@@ -36,6 +50,7 @@ import os
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,10 +58,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fusionloc.data import extra  # noqa: E402
 from fusionloc.data.reader import SevenScenesReader  # noqa: E402
 from fusionloc.errors import FusionlocError  # noqa: E402
 from fusionloc.evaluation.evaluate import EvalConfig, evaluate  # noqa: E402
 from fusionloc.evaluation.report import read_metrics  # noqa: E402
+from fusionloc.experiments import real_variants as rv  # noqa: E402
 from fusionloc.experiments.demo import DemoConfig, demo_train_config  # noqa: E402
 from fusionloc.experiments.runs import check_models  # noqa: E402
 from fusionloc.experiments.study_results import mean_ci  # noqa: E402
@@ -92,22 +109,75 @@ def base_config(args, seed: int) -> TrainConfig:
 
 
 def steps_per_epoch(data: Path, cfg: TrainConfig) -> tuple[int, int]:
-    """(optimisation steps per epoch, training frames) as the trainer will see them."""
+    """(optimisation steps per epoch, training frames) of a real-only run as the trainer sees them."""
     reader = SevenScenesReader(data, "train")
     tr, _, _ = validation_split(reader, cfg.val_split, cfg.val_fraction, cfg.max_train_frames, None)
-    n, b = len(tr), cfg.batch_size
-    return (n // b if n >= 2 * b else math.ceil(n / b)), n
+    return rv.plain_steps_per_epoch(len(tr), cfg.batch_size), len(tr)
 
 
 def stops(multiples: list[float], per_epoch: int) -> list[tuple[float, int]]:
     """[(multiple of the demo's steps, epochs)], one per distinct epoch count."""
     out, seen = [], set()
     for m in multiples:
-        e = max(1, int(round(m * demo_steps() / per_epoch)))
+        e = rv.epochs_for(m * demo_steps(), per_epoch)
         if e not in seen:
             seen.add(e)
             out.append((m, e))
     return out
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One variant's training recipe: the --data its runs train on, the optimisation steps of one
+    of their epochs, and the TrainConfig fields it sets beyond the demo's recipe."""
+
+    variant: str
+    data: Path
+    per_epoch: int
+    fields: dict = field(default_factory=dict)
+
+
+def make_arms(args, data: Path, out: Path, variants: list[str]) -> tuple[dict[str, Arm], dict]:
+    """The arms that `variants` need (twin-then-real needs the twin arm) and what the meta data
+    says about them. Checks the views (world frame, camera) before anything trains."""
+    cfg = base_config(args, 0)
+    reader = SevenScenesReader(data, "train")
+    tr, va, _ = validation_split(reader, cfg.val_split, cfg.val_fraction, cfg.max_train_frames, None)
+    b = cfg.batch_size
+    arms = {"real": Arm("real", data, rv.plain_steps_per_epoch(len(tr), b))}
+    info = {"train_frames": len(tr), "validation_frames": len(va or [])}
+    if set(variants) - {"real"}:
+        if not args.views:
+            raise FusionlocError(f"--variants {','.join(variants)}: the twin's views are needed: give --views DIR "
+                                 "(simloc render --scene TWIN.ply --poses free-space)")
+        views = Path(args.views)
+        n_views = len(rv.check_views(data, views))
+        info.update(views=str(views), views_frames=n_views)
+        if "real+twin" in variants:
+            extra.check_ratio_for_batch(args.extra_ratio, b)
+            arms["real+twin"] = Arm("real+twin", data, rv.mixed_steps_per_epoch(len(tr), n_views, b, args.extra_ratio),
+                                    {"extra_train": [str(views)], "extra_ratio": args.extra_ratio})
+            info["extra_ratio"] = args.extra_ratio
+        if {"twin", "twin-then-real"} & set(variants):
+            if va is None:
+                raise FusionlocError("--variants twin: needs held-out validation frames of the real training split")
+            twin_data = rv.write_twin_data(data, views, out / "twin-only-data", va)
+            arms["twin"] = Arm("twin", twin_data, rv.plain_steps_per_epoch(n_views, b),
+                               {"val_split": "test", "max_train_frames": None, "max_val_frames": None,
+                                "pose_normalization": rv.real_normalization(data, tr)})
+        if "twin-then-real" in variants:
+            arms["twin-then-real"] = replace(arms["real"], variant="twin-then-real")
+            info["twin_phase"] = args.twin_phase
+    info["steps_per_epoch"] = arms["real"].per_epoch
+    info["steps_per_epoch_by_variant"] = {k: a.per_epoch for k, a in arms.items()}
+    info["val_every"] = {k: rv.val_every(a.per_epoch) for k, a in arms.items()}
+    return arms, info
+
+
+def run_dir(out: Path, variant: str, model: str, seed: int) -> Path:
+    """OUT/runs/<model>/seed<k> for real only (as before variants), OUT/runs/<variant>/... else."""
+    base = out / "runs" if variant == "real" else out / "runs" / variant
+    return base / model / f"seed{seed}"
 
 
 def last_epoch(run: Path) -> int:
@@ -142,19 +212,29 @@ def link(src: Path, dst: Path) -> None:
 
 
 def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epochs: int, per_epoch: int,
-             icp: bool, twin: Path | None, args) -> dict:
-    """One stop of one run: train to `epochs`, keep its checkpoints, evaluate them; one curve row."""
-    stop = run / f"steps-{epochs * per_epoch:05d}"
+             icp: bool, twin: Path | None, args, arm: Arm | None = None, init: Path | None = None,
+             steps_before: int = 0) -> dict:
+    """One stop of one run: train to `epochs` (of `arm`, default real only; from `init` when
+    given, whose `steps_before` steps count towards the stop), keep its checkpoints, evaluate them
+    on `data`'s test split; one curve row."""
+    arm = arm or Arm("real", data, per_epoch)
+    steps = steps_before + epochs * per_epoch
+    stop = run / f"steps-{steps:05d}"
     row_file = stop / "row.json"
     if row_file.is_file():
-        return json.loads(row_file.read_text())
+        return {**json.loads(row_file.read_text()), "cached": True}
     t0 = time.time()
     if not (stop / "last.pt").is_file():
         done = last_epoch(run)
         if done > epochs:
             raise FusionlocError(f"{run}: trained to epoch {done}, past the stop at epoch {epochs} whose "
                                  f"checkpoints were not kept; delete {run} to run it again")
-        train_to(data, model, base_config(args, seed), run, epochs)
+        cfg = base_config(args, seed)
+        for k, v in arm.fields.items():
+            setattr(cfg, k, v)
+        cfg.val_every = rv.val_every(per_epoch)
+        cfg.init = str(init) if init is not None else None
+        train_to(arm.data, model, cfg, run, epochs)
         stop.mkdir(parents=True, exist_ok=True)
         link(run / "best.pt", stop / "best.pt")
         link(run / "last.pt", stop / "last.pt")
@@ -166,8 +246,9 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
                                     refine="icp", map=str(twin), **ev))
     else:
         best = _evaluate(EvalConfig(checkpoint=str(stop / "best.pt"), out=str(stop / "eval_test"), **ev))
-    row = {"model": model, "seed": seed, "multiple": multiple, "epochs": epochs,
-           "steps": epochs * per_epoch, "best_epoch": best["epoch"],
+    row = {"model": model, "variant": arm.variant, "seed": seed, "multiple": multiple, "epochs": epochs,
+           "steps": steps, "steps_before": steps_before, "steps_per_epoch": per_epoch,
+           "init": str(init) if init is not None else None, "best_epoch": best["epoch"],
            "floor_mean_position_m": best["baseline_mean_position_median_translation_m"],
            "test_frames": best["frames"], "run": str(stop),
            **{f"last_{k}": last.get(k) for k, _, _ in METRICS},
@@ -208,16 +289,30 @@ def make_twin(data: Path, out: Path) -> Path:
 
 # ---- tables and figures ----------------------------------------------------------------------
 
+def variant_of(row: dict) -> str:
+    """A row's variant (rows written before variants existed are real only)."""
+    return row.get("variant", "real")
+
+
+def _groups(rows: list[dict]) -> list[tuple[str, str]]:
+    """(variant, model) pairs in the rows, variants in VARIANTS order."""
+    pairs = dict.fromkeys((variant_of(r), r["model"]) for r in rows)
+    order = {v: i for i, v in enumerate(rv.VARIANTS)}
+    return sorted(pairs, key=lambda p: (order.get(p[0], 99), p[1]))
+
+
 def summarise(rows: list[dict], budgets: list[float]) -> list[dict]:
-    """Per model and budget (a multiple of the demo's steps): mean, 95 % interval and n over seeds."""
+    """Per variant, model and budget (a multiple of the demo's steps): mean, 95 % interval and n
+    over seeds."""
     out = []
-    models = list(dict.fromkeys(r["model"] for r in rows))
-    for model in models:
+    for variant, model in _groups(rows):
         for m in budgets:
-            sel = [r for r in rows if r["model"] == model and abs(r["multiple"] - m) < 1e-9]
+            sel = [r for r in rows if r["model"] == model and variant_of(r) == variant
+                   and abs(r["multiple"] - m) < 1e-9]
             if not sel:
                 continue
-            rec = {"model": model, "multiple": m, "steps": sel[0]["steps"], "seeds": len(sel),
+            rec = {"variant": variant, "model": model, "multiple": m, "steps": sel[0]["steps"],
+                   "steps_before": sel[0].get("steps_before", 0), "seeds": len(sel),
                    "seed_list": ",".join(str(r["seed"]) for r in sel)}
             keys = [f"{c}_{k}" for c in ("best", "last") for k, _, _ in METRICS]
             keys += [f"best_{k}" for k, _, _ in ICP_METRICS] + ["floor_mean_position_m"]
@@ -229,43 +324,156 @@ def summarise(rows: list[dict], budgets: list[float]) -> list[dict]:
     return out
 
 
+PAIRED = [("best_median_translation_m", "median translation (m)", "{:+.3f}", True),
+          ("best_median_rotation_deg", "median rotation (deg)", "{:+.1f}", True),
+          ("best_within_25cm_25deg", "share within 25 cm / 25 deg", "{:+.2f}", False),
+          ("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", "{:+.2f}", False)]
+
+
+def verdict(mean: float, half: float) -> str:
+    """'lower' / 'higher' when the 95 % interval of a change excludes 0, else 'no difference'."""
+    if not (np.isfinite(mean) and np.isfinite(half)):
+        return "-"
+    return "lower" if mean + half < 0 else "higher" if mean - half > 0 else "no difference"
+
+
+def paired(rows: list[dict], budgets: list[float]) -> list[dict]:
+    """Each variant against real only, per model, budget and metric: the change per seed (variant
+    minus real, and relative to real for errors), paired by seed, its mean and 95 % interval."""
+    out = []
+    for variant, model in _groups(rows):
+        if variant == "real":
+            continue
+        for m in budgets:
+            base, var = _by_seed(rows, "real", model, m), _by_seed(rows, variant, model, m)
+            seeds = sorted(set(base) & set(var))
+            for key, title, _, relative in PAIRED:
+                pairs = [(s, base[s].get(key), var[s].get(key)) for s in seeds]
+                pairs = [(s, b, v) for s, b, v in pairs if b is not None and v is not None]
+                if not pairs:
+                    continue
+                d = [v - b for _, b, v in pairs]
+                mean, half, n = mean_ci(d)
+                rec = {"variant": variant, "model": model, "multiple": m, "steps": var[pairs[0][0]]["steps"],
+                       "metric": key, "title": title, "seeds": ",".join(str(s) for s, _, _ in pairs),
+                       "real": float(np.mean([b for _, b, _ in pairs])),
+                       "variant_mean": float(np.mean([v for _, _, v in pairs])),
+                       "change_per_seed": d, "change": mean, "change_ci95": half, "n": n,
+                       "verdict": verdict(mean, half)}
+                if relative:
+                    rel = [(v - b) / b for _, b, v in pairs]
+                    rm, rh, _ = mean_ci(rel)
+                    rec.update(relative_per_seed=rel, relative=rm, relative_ci95=rh)
+                out.append(rec)
+    return out
+
+
+def _by_seed(rows: list[dict], variant: str, model: str, multiple: float) -> dict[int, dict]:
+    return {r["seed"]: r for r in rows if r["model"] == model and variant_of(r) == variant
+            and abs(r["multiple"] - multiple) < 1e-9}
+
+
+def goals(summary: list[dict], pairs: list[dict]) -> list[str]:
+    """The issue's goals, checked on what was measured: real+twin at least 40 % lower median
+    translation than real only beyond its interval; twin only below the mean-position floor."""
+    lines = []
+    for p in pairs:
+        if p["metric"] != "best_median_translation_m" or p["variant"] != "real+twin" or "relative" not in p:
+            continue
+        rm, rh = p["relative"], p["relative_ci95"]
+        met = np.isfinite(rh) and rm <= -0.40 and rm + rh < 0
+        ci = f"± {100 * rh:.0f}" if np.isfinite(rh) else "(one seed: no interval)"
+        lines.append(f"- real+twin against real, {p['model']} at {p['multiple']:g}x: {100 * rm:+.0f} % "
+                     f"{ci} (seeds {p['seeds']}): goal (at least 40 % lower, beyond the interval) "
+                     f"**{'met' if met else 'not met'}**" + ("" if met else f" ({p['verdict']})") + ".")
+    for r in summary:
+        if r["variant"] != "twin" or not r.get("best_median_translation_m_n"):
+            continue
+        m, h, floor = r["best_median_translation_m"], r["best_median_translation_m_ci95"], r["floor_mean_position_m"]
+        beats = np.isfinite(h) and m + h < floor
+        said = "beats the floor" if beats else "does not beat the floor beyond its interval"
+        ci = f"± {h:.3f}" if np.isfinite(h) else "(one seed: no interval)"
+        lines.append(f"- twin only, {r['model']} at {r['multiple']:g}x: {m:.3f} {ci} m against the floor "
+                     f"{floor:.3f} m: **{said}**.")
+    return lines
+
+
 def _pm(m, h, f) -> str:
     if m is None or not np.isfinite(m):
         return "-"
     return f.format(m) + ("" if h is None or not np.isfinite(h) else f" ± {f.format(h)}")
 
 
-def results_md(summary: list[dict], meta: dict) -> str:
-    lines = ["# A real recording: real only, then ICP against its twin", "",
+def _budget(r: dict) -> str:
+    before = r.get("steps_before") or 0
+    return f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
+
+
+def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None) -> str:
+    variants = list(dict.fromkeys(r["variant"] for r in summary))
+    lines = ["# A real recording: real only, with its twin's views, then ICP against its twin", "",
              f"Data: `{meta['data']}` (train: {meta['train_frames']} frames after the held-out validation "
              f"blocks; test: {meta['test_frames']} frames). Budget: multiples of the demo's {demo_steps()} "
-             f"optimisation steps (batch {meta['batch_size']}, {meta['steps_per_epoch']} steps per epoch here). "
+             f"optimisation steps (batch {meta['batch_size']}; steps per epoch: "
+             + ", ".join(f"{k} {v}" for k, v in _per_epoch(meta).items()) + "). "
              "Each cell: mean ± half-width of the 95 % interval (Student t) over the seeds (n in the last "
              "column; no interval with one seed). best.pt: selected on the held-out training frames "
-             "(spread blocks) among the epochs of that budget; last.pt: the last epoch of that budget.", "",
-             f"Floor (always answering the mean training position): median "
-             f"{meta['floor_m']:.3f} m.", ""]
+             "(spread blocks of the real training split, for every variant) among the epochs of that budget; "
+             "last.pt: the last epoch of that budget.", ""]
+    if set(variants) - {"real"}:
+        lines += [f"Variants: {', '.join(variants)}. Views: `{meta.get('views')}` ({meta.get('views_frames')} frames). "
+                  f"real+twin: a share {meta.get('extra_ratio')} of every batch are views; twin: views only; "
+                  f"twin-then-real: the twin run's last.pt after the budget's twin steps, then real frames.", ""]
+    lines += [f"Floor (always answering the mean training position): median {meta['floor_m']:.3f} m.", ""]
     for ckpt in ("best", "last"):
         lines += [f"## {ckpt}.pt on the test split", "",
-                  "| model | budget (steps) | " + " | ".join(t for _, t, _ in METRICS) + " | seeds |",
-                  "|---|---|" + "---|" * len(METRICS) + "---|"]
+                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in METRICS) + " | seeds |",
+                  "|---|---|---|" + "---|" * len(METRICS) + "---|"]
         for r in summary:
             cells = [_pm(r[f"{ckpt}_{k}"], r[f"{ckpt}_{k}_ci95"], f) for k, _, f in METRICS]
-            lines.append(f"| {r['model']} | {r['multiple']:g}x ({r['steps']}) | " + " | ".join(cells)
+            lines.append(f"| {r['variant']} | {r['model']} | {_budget(r)} | " + " | ".join(cells)
                          + f" | {r['seed_list']} |")
         lines.append("")
     icp = [r for r in summary if r.get("best_refined_within_5cm_5deg_n")]
     if icp:
         lines += ["## best.pt + ICP against the twin", "",
-                  "| model | budget (steps) | " + " | ".join(t for _, t, _ in ICP_METRICS) + " | seeds |",
-                  "|---|---|" + "---|" * len(ICP_METRICS) + "---|"]
+                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in ICP_METRICS) + " | seeds |",
+                  "|---|---|---|" + "---|" * len(ICP_METRICS) + "---|"]
         for r in icp:
+            seeds = r["best_refined_within_5cm_5deg_n"]
             cells = [_pm(r[f"best_{k}"], r[f"best_{k}_ci95"], f) for k, _, f in ICP_METRICS]
-            lines.append(f"| {r['model']} | {r['multiple']:g}x ({r['steps']}) | " + " | ".join(cells)
-                         + f" | {r['seed_list']} |")
+            lines.append(f"| {r['variant']} | {r['model']} | {_budget(r)} | " + " | ".join(cells)
+                         + f" | {seeds} of {r['seed_list']} |")
         lines += ["", "The ground truth is a tracked estimate: below about a centimetre the precision "
                   "measures the labels as much as the method.", ""]
+    if pairs:
+        lines += ["## Each variant against real only, paired by seed", "",
+                  "Change = variant minus real only, per seed, then mean ± 95 % interval over the seeds "
+                  "(relative: the change over real only's value). A change whose interval holds 0 is "
+                  "no difference.", "",
+                  "| variant | model | budget | metric | real only | variant | change | relative | verdict | seeds |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        fmt = {k: f for k, _, f, _ in PAIRED}
+        for p in pairs:
+            f = fmt[p["metric"]]
+            plain = f.replace("+", "")
+            rel = (f"{100 * p['relative']:+.0f} % ± {100 * p['relative_ci95']:.0f}"
+                   if "relative" in p and np.isfinite(p["relative_ci95"]) else "-")
+            ch = f.format(p["change"])
+            if np.isfinite(p["change_ci95"]):
+                ch += f" ± {plain.format(p['change_ci95'])}"
+            lines.append(f"| {p['variant']} | {p['model']} | {p['multiple']:g}x | {p['title']} | "
+                         f"{plain.format(p['real'])} | {plain.format(p['variant_mean'])} | {ch} | {rel} | "
+                         f"{p['verdict']} | {p['seeds']} |")
+        lines.append("")
+        g = goals(summary, pairs)
+        if g:
+            lines += ["## The goals", ""] + g + [""]
     return "\n".join(lines)
+
+
+def _per_epoch(meta: dict) -> dict:
+    return meta.get("steps_per_epoch_by_variant") or {"real": meta["steps_per_epoch"]}
 
 
 def _save(fig, path: Path) -> None:
@@ -333,39 +541,49 @@ def _validation_curve(run: Path, key: str) -> tuple[list[int], list[float]]:
     return epochs, vals
 
 
+VARIANT_COLOURS = {"real": "tab:blue", "real+twin": "tab:orange", "twin": "tab:green", "twin-then-real": "tab:red"}
+
+
 def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
-    """best.pt per model and budget: seeds as dots, mean and 95 % interval as bar and whiskers;
-    the floor dashed; the share within 5 cm / 5 deg after ICP where measured."""
+    """best.pt per variant, model and budget: seeds as dots, mean and 95 % interval as bar and
+    whiskers (one colour per variant); the floor dashed; the share within 5 cm / 5 deg after ICP
+    where measured."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     icp = [r for r in summary if r.get("best_refined_within_5cm_5deg_n")]
     panels = [("best_median_translation_m", "best.pt median translation (m)", summary)]
     if icp:
         panels.append(("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", icp))
-    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4.2), squeeze=False)
+    widths = [max(5.5, 0.55 * len(recs) + 1.5) for _, _, recs in panels]
+    fig, axes = plt.subplots(1, len(panels), figsize=(sum(widths), 4.6), squeeze=False,
+                             gridspec_kw={"width_ratios": widths})
     for ax, (key, title, recs) in zip(axes[0], panels):
-        labels = [f"{r['model']}\n{r['multiple']:g}x" for r in recs]
+        labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x" for r in recs]
         for i, r in enumerate(recs):
-            ax.bar(i, r[key], width=0.6, color="tab:blue", alpha=0.35)
+            colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
+            ax.bar(i, r[key], width=0.6, color=colour, alpha=0.35)
             if np.isfinite(r[f"{key}_ci95"]):
                 ax.errorbar(i, r[key], yerr=r[f"{key}_ci95"], color="k", capsize=4, ls="none")
-            v = [x[key] for x in rows if x["model"] == r["model"] and abs(x["multiple"] - r["multiple"]) < 1e-9
-                 and x.get(key) is not None]
-            ax.plot(np.full(len(v), i), v, "o", color="tab:blue", ms=4)
+            v = [x[key] for x in rows if x["model"] == r["model"] and variant_of(x) == r["variant"]
+                 and abs(x["multiple"] - r["multiple"]) < 1e-9 and x.get(key) is not None]
+            ax.plot(np.full(len(v), i), v, "o", color=colour, ms=4)
+        handles = [Patch(color=VARIANT_COLOURS.get(v, "tab:grey"), alpha=0.5, label=v)
+                   for v in dict.fromkeys(r["variant"] for r in recs)]
         if key == "best_median_translation_m":
             floor = float(np.median([r["floor_mean_position_m"] for r in rows]))
-            ax.axhline(floor, color="k", ls="--", lw=1, label=f"mean position ({floor:.2f} m)")
+            handles.append(ax.axhline(floor, color="k", ls="--", lw=1, label=f"mean position ({floor:.2f} m)"))
             top = max([floor] + [x[key] for x in rows if x.get(key) is not None]
                       + [r[key] + r[f"{key}_ci95"] for r in recs if np.isfinite(r[f"{key}_ci95"])])
-            ax.set_ylim(0, 1.25 * top)  # headroom: the legend sits above the floor
-            ax.legend(fontsize=8, loc="upper right")
+            ax.set_ylim(0, 1.3 * top)  # headroom: the legend sits above the bars
         else:  # a share: the axis to 1, or to the top of a wider interval
-            ax.set_ylim(0, max([1.0] + [1.05 * (r[key] + r[f"{key}_ci95"]) for r in recs
-                                        if np.isfinite(r[f"{key}_ci95"])]))
+            ax.set_ylim(0, 1.2 * max([1.0] + [r[key] + r[f"{key}_ci95"] for r in recs
+                                              if np.isfinite(r[f"{key}_ci95"])]))
+        ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=2)
         ax.set_xlim(-0.7, len(recs) - 0.3)
-        ax.set_xticks(range(len(recs)), labels, fontsize=8)
+        ax.set_xticks(range(len(recs)), labels, fontsize=7)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
@@ -375,8 +593,9 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
 
 def collect_rows(out: Path) -> list[dict]:
     """Every finished stop under OUT/runs (of this process and of others sharing OUT), in order."""
-    rows = [json.loads(f.read_text()) for f in sorted((out / "runs").glob("*/seed*/steps-*/row.json"))]
-    return sorted(rows, key=lambda r: (r["model"], r["seed"], r["steps"]))
+    rows = [json.loads(f.read_text()) for f in sorted((out / "runs").glob("**/steps-*/row.json"))]
+    order = {v: i for i, v in enumerate(rv.VARIANTS)}
+    return sorted(rows, key=lambda r: (order.get(variant_of(r), 99), r["model"], r["seed"], r["steps"]))
 
 
 def write_outputs(out: Path, budgets: list[float], meta: dict) -> None:
@@ -388,11 +607,17 @@ def write_outputs(out: Path, budgets: list[float], meta: dict) -> None:
     _write_csv(out / "curve.csv", rows)
     summary = summarise(rows, budgets)
     if summary:
-        atomic_write_json(out / "results.json", {"meta": meta, "summary": summary})
+        pairs = paired(rows, budgets)
+        atomic_write_json(out / "results.json", {"meta": meta, "summary": summary, "paired": pairs})
         _write_csv(out / "results.csv", summary)
-        atomic_write_text(out / "results.md", results_md(summary, meta))
+        if pairs:
+            _write_csv(out / "paired.csv", [{k: (";".join(f"{x:.6g}" for x in v) if isinstance(v, list) else v)
+                                             for k, v in p.items()} for p in pairs])
+        atomic_write_text(out / "results.md", results_md(summary, meta, pairs))
         plot_results(summary, rows, out / "results.png")
-    plot_curve(rows, out / "curve.png")
+    real = [r for r in rows if variant_of(r) == "real"]
+    if real:
+        plot_curve(real, out / "curve.png")
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -404,6 +629,68 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     atomic_write_text(path, buf.getvalue())
 
 
+@dataclass
+class Plan:
+    """Everything the jobs share: data, arms, ladders, the twin and the command's options."""
+
+    data: Path
+    out: Path
+    arms: dict
+    budgets: list[float]
+    curve: list[float]
+    curve_seeds: set
+    icp_budgets: list[float]
+    twin: Path | None
+    args: argparse.Namespace
+    meta: dict
+
+    def icp(self, multiple: float) -> bool:
+        return any(abs(multiple - b) < 1e-9 for b in self.icp_budgets)
+
+    def ladder(self, variant: str, model: str, seed: int) -> list[float]:
+        """The budgets one (variant, model, seed) run stops at (twin-then-real: one run per budget)."""
+        ladder = set(self.budgets)
+        if variant == "real" and model == self.args.curve_model and seed in self.curve_seeds:
+            ladder |= set(self.curve)
+        if variant == "twin" and "twin-then-real" in self.arms:  # the twin phases of twin-then-real
+            ladder |= {self.args.twin_phase * b for b in self.budgets if self.args.twin_phase > 0}
+        return sorted(ladder)
+
+
+def _stop(plan: Plan, variant: str, model: str, seed: int, multiple: float, epochs: int, **kw) -> dict:
+    arm = plan.arms[variant]
+    row = run_stop(plan.data, model, seed, kw.pop("run", None) or run_dir(plan.out, variant, model, seed),
+                   multiple, epochs, arm.per_epoch, plan.icp(multiple), plan.twin, plan.args, arm=arm, **kw)
+    want = round(multiple * demo_steps())
+    if row["steps"] != want and not row.get("cached"):
+        log.warning("%s %s seed %d: %d steps at %gx, not %d (whole epochs of %d steps)", variant, model, seed,
+                    row["steps"], multiple, want, arm.per_epoch)
+    return row
+
+
+def run_job(plan: Plan, variant: str, model: str, seed: int, upto: float = math.inf) -> list[dict]:
+    """Every stop of one (variant, model, seed) up to the budget `upto` (finished ones are read)."""
+    rows = []
+    if variant != "twin-then-real":
+        for multiple, epochs in stops(plan.ladder(variant, model, seed), plan.arms[variant].per_epoch):
+            if multiple <= upto + 1e-9:
+                rows.append(_stop(plan, variant, model, seed, multiple, epochs))
+        return rows
+    phase = plan.args.twin_phase
+    for b in plan.budgets:
+        if b > upto + 1e-9:
+            continue
+        init, before = None, 0
+        if phase > 0:
+            first = _stop(plan, "twin", model, seed, phase * b,
+                          rv.epochs_for(phase * b * demo_steps(), plan.arms["twin"].per_epoch))
+            init, before = Path(first["run"]) / "last.pt", first["steps"]
+        epochs = rv.epochs_for(b * demo_steps() - before, plan.arms[variant].per_epoch)
+        run = run_dir(plan.out, variant, model, seed) / f"twin-{before:05d}"
+        rows.append(_stop(plan, variant, model, seed, b, epochs, run=run, init=init, steps_before=before))
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
@@ -411,16 +698,27 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True, help="run folder (resumable)")
     p.add_argument("--models", default="pointnet_pose,fusionloc,depth_posenet")
     p.add_argument("--seeds", default="0,1,2")
+    p.add_argument("--variants", default="real",
+                   help=f"comma-separated, of {','.join(rv.VARIANTS)} (all but real need --views)")
+    p.add_argument("--views", default=None,
+                   help="the twin's views in the 7-Scenes layout (simloc render --scene TWIN.ply --poses free-space)")
+    p.add_argument("--extra-ratio", type=float, default=15 / 32,
+                   help="real+twin: the views' share of every batch (15/32: 17 real frames and 15 views)")
+    p.add_argument("--twin-phase", type=float, default=0.5,
+                   help="twin-then-real: the share of each budget's steps trained on the views first")
     p.add_argument("--curve-model", default="pointnet_pose",
-                   help="the model whose runs stop at every --curve budget")
+                   help="the model whose real-only runs stop at every --curve budget")
     p.add_argument("--curve", default="0.25,0.5,1,2,3,5,7,10",
                    help="learning-curve stops, multiples of the demo's optimisation steps")
+    p.add_argument("--curve-seeds", default=None,
+                   help="the seeds whose runs stop at the --curve budgets (default: all)")
     p.add_argument("--budgets", default="1,3", help="stops of every model (multiples of the demo's steps)")
     p.add_argument("--icp-budgets", default="1,3", help="stops whose best.pt is also refined by ICP ('' for none)")
     p.add_argument("--twin", default=None, help="twin mesh (default: fused from the training frames)")
     p.add_argument("--max-train-frames", type=int, default=None)
-    p.add_argument("--order", choices=["seed", "model"], default="seed",
-                   help="seed: every model at seed 0, then seed 1, ...; model: all seeds of one model first")
+    p.add_argument("--order", choices=["seed", "model", "budget"], default="seed",
+                   help="seed: every model at seed 0, then seed 1, ...; model: all seeds of one model first; "
+                        "budget: every run to the smallest budget first, then to the next")
     p.add_argument("--collect", action="store_true",
                    help="only rebuild the tables and figures from the finished stops under --out")
     p.add_argument("--device", default="cpu")
@@ -428,38 +726,53 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
-    data, out = Path(args.data), Path(args.out)
+    try:
+        return _main(args)
+    except FusionlocError as e:
+        print(f"real_recording: {e}", file=sys.stderr)
+        return 2
+
+
+def _main(args) -> int:
+    data, out = Path(args.data), Path(args.out).resolve()
     models = [m.strip() for m in args.models.split(",") if m.strip()]
     check_models(models)
+    variants = rv.parse_variants(args.variants)
     try:
         seeds = sorted({int(s) for s in args.seeds.split(",") if s.strip()})
+        curve_seeds = set(seeds) if args.curve_seeds is None else {int(s) for s in args.curve_seeds.split(",")
+                                                                   if s.strip()}
     except ValueError:
-        raise SystemExit(f"--seeds {args.seeds!r}: expected comma-separated integers") from None
+        raise SystemExit(f"--seeds {args.seeds!r} / --curve-seeds {args.curve_seeds!r}: "
+                         "expected comma-separated integers") from None
     curve, budgets = floats(args.curve, "--curve"), floats(args.budgets, "--budgets")
     icp_budgets = floats(args.icp_budgets, "--icp-budgets") if args.icp_budgets.strip() else []
+    if not 0 <= args.twin_phase < 1:
+        raise SystemExit(f"--twin-phase {args.twin_phase}: expected a share of the budget in [0, 1)")
     SevenScenesReader(data, "test")  # the test split reads, before anything runs
+    out.mkdir(parents=True, exist_ok=True)
+    arms, info = make_arms(args, data, out, variants)
     import torch
     torch.set_num_threads(args.threads)
-    out.mkdir(parents=True, exist_ok=True)
     twin = make_twin(data, out) if args.twin is None and icp_budgets else (Path(args.twin) if args.twin else None)
-    per_epoch, n_train = steps_per_epoch(data, base_config(args, 0))
-    jobs = [(m, s) for s in seeds for m in models] if args.order == "seed" else \
-        [(m, s) for m in models for s in seeds]
-    meta = {"data": str(data), "train_frames": n_train, "steps_per_epoch": per_epoch, "batch_size": 32,
-            "demo_steps": demo_steps(), "threads": args.threads}
+    meta = {"data": str(data), "batch_size": 32, "demo_steps": demo_steps(), "threads": args.threads,
+            "variants": variants, **info}
+    plan = Plan(data, out, arms, budgets, curve, curve_seeds, icp_budgets, twin, args, meta)
+    jobs = [(v, m, s) for s in seeds for v in variants for m in models] if args.order != "model" else \
+        [(v, m, s) for v in variants for m in models for s in seeds]
     if args.collect:
         write_outputs(out, budgets, meta)
         jobs = []
-    for model, seed in jobs:
-        ladder = sorted(set(budgets) | (set(curve) if model == args.curve_model else set()))
-        run = out / "runs" / model / f"seed{seed}"
-        for multiple, epochs in stops(ladder, per_epoch):
-            icp = any(abs(multiple - b) < 1e-9 for b in icp_budgets)
-            row = run_stop(data, model, seed, run, multiple, epochs, per_epoch, icp, twin, args)
-            write_outputs(out, budgets, meta)
-            log.info("%s seed %d, %d steps: last.pt %.3f m, best.pt %.3f m (floor %.3f m)", model, seed,
-                     row["steps"], row["last_median_translation_m"], row["best_median_translation_m"],
-                     row["floor_mean_position_m"])
+    levels = sorted({b for v, m, s in jobs for b in plan.ladder(v, m, s)}) if args.order == "budget" else [math.inf]
+    for upto in levels:
+        for variant, model, seed in jobs:
+            for row in run_job(plan, variant, model, seed, upto):
+                if row.get("cached"):  # finished before: nothing new to write
+                    continue
+                write_outputs(out, budgets, meta)
+                log.info("%s %s seed %d, %d steps: last.pt %.3f m, best.pt %.3f m (floor %.3f m)", variant, model,
+                         seed, row["steps"], row["last_median_translation_m"], row["best_median_translation_m"],
+                         row["floor_mean_position_m"])
     print((out / "results.md").read_text() if (out / "results.md").is_file() else "no budget row yet")
     return 0
 

@@ -87,6 +87,9 @@ class TrainConfig:
     data_config: DataConfig = field(default_factory=DataConfig)
     extra_train: list = field(default_factory=list)  # extra training datasets in --data's world frame
     extra_ratio: float | None = None  # their share of each batch; None = in proportion to their frames
+    # the pose normalisation {mean, scale} to use instead of one fitted on the training frames (a run
+    # trained on renders of a twin that should share its recording's normalisation); None = fit it
+    pose_normalization: dict | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -216,8 +219,12 @@ class Trainer:
         self.world_frame = world_frame_of(cfg.data)  # recorded in the checkpoints (eval compares)
         self.val_frames = len(val_reader)
         ck = self.resume_ckpt
-        self.norm = (PoseNormalization.from_dict(ck["normalization"]) if ck
-                     else PoseNormalization.fit(self.reader.poses[:, :3, 3]))
+        if ck:
+            self.norm = PoseNormalization.from_dict(ck["normalization"])
+        elif cfg.pose_normalization is not None:
+            self.norm = PoseNormalization.from_dict(cfg.pose_normalization)
+        else:
+            self.norm = PoseNormalization.fit(self.reader.poses[:, :3, 3])
         self.extra_readers, self.extra_sources = (extra.open_extras(cfg.data, cfg.extra_train, dcfg.skip_bad)
                                                   if cfg.extra_train else ([], []))
         # validation is sharded over the ranks: this rank's every world-th frame
