@@ -327,7 +327,8 @@ def summarise(rows: list[dict], budgets: list[float]) -> list[dict]:
 PAIRED = [("best_median_translation_m", "median translation (m)", "{:+.3f}", True),
           ("best_median_rotation_deg", "median rotation (deg)", "{:+.1f}", True),
           ("best_within_25cm_25deg", "share within 25 cm / 25 deg", "{:+.2f}", False),
-          ("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", "{:+.2f}", False)]
+          ("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", "{:+.2f}", False),
+          ("last_median_translation_m", "last.pt median translation (m)", "{:+.3f}", True)]
 
 
 def verdict(mean: float, half: float) -> str:
@@ -390,8 +391,9 @@ def goals(summary: list[dict], pairs: list[dict]) -> list[str]:
         if r["variant"] != "twin" or not r.get("best_median_translation_m_n"):
             continue
         m, h, floor = r["best_median_translation_m"], r["best_median_translation_m_ci95"], r["floor_mean_position_m"]
-        beats = np.isfinite(h) and m + h < floor
-        said = "beats the floor" if beats else "does not beat the floor beyond its interval"
+        said = ("one seed: no interval to judge it by" if not np.isfinite(h) else
+                "beats the floor, beyond its interval" if m + h < floor else
+                "does not beat the floor beyond its interval")
         ci = f"± {h:.3f}" if np.isfinite(h) else "(one seed: no interval)"
         lines.append(f"- twin only, {r['model']} at {r['multiple']:g}x: {m:.3f} {ci} m against the floor "
                      f"{floor:.3f} m: **{said}**.")
@@ -450,7 +452,7 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
         lines += ["## Each variant against real only, paired by seed", "",
                   "Change = variant minus real only, per seed, then mean ± 95 % interval over the seeds "
                   "(relative: the change over real only's value). A change whose interval holds 0 is "
-                  "no difference.", "",
+                  "no difference. best.pt unless the metric says last.pt.", "",
                   "| variant | model | budget | metric | real only | variant | change | relative | verdict | seeds |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         fmt = {k: f for k, _, f, _ in PAIRED}
@@ -499,7 +501,7 @@ def plot_curve(rows: list[dict], path: Path) -> None:
                 sel = sorted((r for r in rows if r["model"] == model and r["seed"] == seed),
                              key=lambda r: r["steps"])
                 x = [r["steps"] for r in sel]
-                ax.plot(x, [r[f"last_{key}"] for r in sel], "-", color=colours[model], lw=1, alpha=0.8,
+                ax.plot(x, [r[f"last_{key}"] for r in sel], ".-", color=colours[model], lw=1, alpha=0.8, ms=5,
                         label=f"{model} last.pt" if seed == min(r["seed"] for r in rows if r["model"] == model)
                         else None)
                 first = seed == min(r["seed"] for r in rows if r["model"] == model)
@@ -557,7 +559,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     panels = [("best_median_translation_m", "best.pt median translation (m)", summary)]
     if icp:
         panels.append(("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", icp))
-    widths = [max(5.5, 0.55 * len(recs) + 1.5) for _, _, recs in panels]
+    widths = [max(5.5, 0.9 * len(recs) + 1.5) for _, _, recs in panels]
     fig, axes = plt.subplots(1, len(panels), figsize=(sum(widths), 4.6), squeeze=False,
                              gridspec_kw={"width_ratios": widths})
     for ax, (key, title, recs) in zip(axes[0], panels):
