@@ -163,7 +163,8 @@ def make_arms(args, data: Path, out: Path, variants: list[str]) -> tuple[dict[st
                 raise FusionlocError("--variants twin: needs held-out validation frames of the real training split")
             twin_data = rv.write_twin_data(data, views, out / "twin-only-data", va)
             arms["twin"] = Arm("twin", twin_data, rv.plain_steps_per_epoch(n_views, b),
-                               {"val_split": "test", "max_train_frames": None, "max_val_frames": None,
+                               {"val_split": "test", "test_split_is_validation": True,
+                                "max_train_frames": None, "max_val_frames": None,
                                 "pose_normalization": rv.real_normalization(data, tr)})
         if "twin-then-real" in variants:
             arms["twin-then-real"] = replace(arms["real"], variant="twin-then-real")

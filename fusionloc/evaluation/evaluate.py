@@ -73,7 +73,7 @@ def selection_info(ckpt: dict, path: str) -> dict:
     tc = ckpt.get("train_config") or {}
     val_split = tc.get("val_split", "unknown")
     return {"checkpoint_kind": Path(path).stem, "val_split": val_split,
-            "model_selection_on_test": val_split == "test",
+            "model_selection_on_test": val_split == "test" and not tc.get("test_split_is_validation", False),
             "validation": ckpt.get("validation"),
             "pretrained_used": ckpt.get("pretrained_used", "unknown"),
             "extra_data": ckpt.get("extra_data") or [],

@@ -90,6 +90,10 @@ class TrainConfig:
     # the pose normalisation {mean, scale} to use instead of one fitted on the training frames (a run
     # trained on renders of a twin that should share its recording's normalisation); None = fit it
     pose_normalization: dict | None = None
+    # with val_split "test": --data's test split holds held-out validation frames, not the frames the
+    # run is reported on (examples/real_recording.py's twin-only folder links the real recording's
+    # validation blocks as its test split); the run is then not marked as selected on the test split
+    test_split_is_validation: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -149,6 +153,11 @@ def _collective(fn):
         error = str(e).strip() or type(e).__name__
     distributed.agree(error)
     return result
+
+
+def selects_on_test(train_config: dict) -> bool:
+    """Whether best.pt was selected on the split the run is reported on (a train_config dict)."""
+    return train_config.get("val_split") == "test" and not train_config.get("test_split_is_validation", False)
 
 
 class Trainer:
@@ -322,12 +331,12 @@ class Trainer:
                 **self.cfg.to_dict(), "normalization": self.norm.to_dict(),
                 "world_size": self.world, "train_frames": len(self.train_ds),
                 "val_frames": self.val_frames, "validation": self.split_info,
-                "model_selection_on_test": self.cfg.val_split == "test",
+                "model_selection_on_test": selects_on_test(self.cfg.to_dict()),
                 "pretrained_used": self.weights, **self._extra_record()})
             self.metrics_log = MetricsLog(self.out / "metrics.csv",
                                           keep_epochs=self.start_epoch if self.cfg.resume else None)
             self.tb = tensorboard_writer(self.out)
-        if self.cfg.val_split == "test":
+        if selects_on_test(self.cfg.to_dict()):
             log.warning("best.pt is selected on the test split (--val-split test); its test "
                         "error is not an unbiased estimate")
 

@@ -127,6 +127,10 @@ def test_every_variant_takes_the_same_steps_and_twin_only_reads_no_real_training
     cfg = json.loads((Path(twin_run) / "config.json").read_text())  # the real training frames' normalisation
     assert PoseNormalization.from_dict(cfg["normalization"]) == PoseNormalization.fit(real.subset(tr).poses[:, :3, 3])
     assert cfg["train_frames"] == 96 and cfg["val_frames"] == len(va)
+    # selected on the real validation blocks (the link folder's test split), not on the reported test
+    assert cfg["test_split_is_validation"] is True and cfg["model_selection_on_test"] is False
+    m = json.loads((Path(rows[("twin", float(budget))]["run"]) / "eval_test" / "metrics.json").read_text())
+    assert m["model_selection_on_test"] is False
     for r in rows.values():  # every variant is tested on the recording's own test split
         m = json.loads((Path(r["run"]) / "eval_test" / "metrics.json").read_text())
         assert Path(m["dataset"]["path"]) == data.resolve() and m["split"] == "test"
