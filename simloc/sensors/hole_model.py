@@ -41,10 +41,12 @@ import numpy as np
 HOLE_FEATURES = ("depth", "dark", "saturation", "highlight", "edge", "grazing", "shadow", "unobserved", "border",
                  "roughness", "surface")
 COLOUR_FEATURES = ("dark", "saturation", "highlight")
-EDGE_JUMP_REL = 0.05  # as simloc.sensors.residual: a neighbour jump above 5 % of the depth
+EDGE_JUMP_REL = 0.05  # a neighbour jump above 5 % of the depth is a depth discontinuity
 
 
-def _discontinuities(z: np.ndarray) -> np.ndarray:
+def depth_discontinuities(z: np.ndarray) -> np.ndarray:
+    """(H, W) bool: both pixels of every 4-neighbour pair with depth whose jump exceeds EDGE_JUMP_REL
+    of the larger depth (also simloc.sensors.residual's depth edges)."""
     jump = np.zeros(z.shape, bool)
     for axis in (0, 1):
         a = z[1:] if axis == 0 else z[:, 1:]
@@ -99,7 +101,7 @@ def hole_features(depth_m: np.ndarray, rgb: np.ndarray | None, cos_t: np.ndarray
         elif name == "depth":
             out[k] = z - np.float32(2.0)
         elif name == "edge":
-            out[k] = np.exp(-_distance_to(_discontinuities(z)) / np.float32(2.0))
+            out[k] = np.exp(-_distance_to(depth_discontinuities(z)) / np.float32(2.0))
         elif name == "grazing":
             if cos_t is None:
                 raise ValueError("kinect_v1: hole feature 'grazing' needs the incidence angle")

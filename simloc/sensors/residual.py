@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from simloc.sensors.hole_model import EDGE_JUMP_REL, depth_discontinuities
 from simloc.sensors.kinect_v1 import incidence_cos
 
 DEPTH_BINS = tuple((0.5 + 0.5 * i, 1.0 + 0.5 * i) for i in range(6))  # 0.5-3.5 m in 0.5 m bins
@@ -23,7 +24,6 @@ LUMA_BINS = ((0.0, 0.15), (0.15, 0.3), (0.3, 0.5), (0.5, 0.75), (0.75, 1.0))  # 
 VARIOGRAM_LAGS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96)  # px
 OUTLIER_M = 0.10  # residuals beyond this are the twin's mistakes (missing or extra surface), not noise
 STEP_DEPTHS = (1.0, 1.5, 2.0, 2.6, 3.2)
-EDGE_JUMP_REL = 0.05  # a neighbour jump above 5 % of the depth is a depth discontinuity
 EDGE_RADIUS = 3  # px either side of a discontinuity
 SHADOW_REACH = 12  # px left of a foreground edge that count as its IR-shadow side
 
@@ -47,18 +47,7 @@ def valid_region(shape: tuple[int, int], right_columns: int = 8) -> np.ndarray:
 def depth_edges(ref: np.ndarray, radius: int = EDGE_RADIUS) -> np.ndarray:
     """(H, W) bool: covered pixels within `radius` px of a depth discontinuity of the reference
     (a neighbour jump above EDGE_JUMP_REL of the depth, or a covered/uncovered border)."""
-    g = ref
-    jump = np.zeros(g.shape, bool)
-    for axis in (0, 1):
-        a = g[1:] if axis == 0 else g[:, 1:]
-        b = g[:-1] if axis == 0 else g[:, :-1]
-        j = (np.abs(a - b) > EDGE_JUMP_REL * np.maximum(a, b)) & (a > 0) & (b > 0)
-        if axis == 0:
-            jump[1:] |= j
-            jump[:-1] |= j
-        else:
-            jump[:, 1:] |= j
-            jump[:, :-1] |= j
+    jump = depth_discontinuities(ref)
     k = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
     return cv2.dilate(jump.view(np.uint8), k).view(bool) & (ref > 0)
 
