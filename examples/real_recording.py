@@ -72,6 +72,7 @@ from fusionloc.training.runlog import existing_run_files  # noqa: E402
 from fusionloc.training.splits import validation_split  # noqa: E402
 from fusionloc.training.train import TrainConfig, train  # noqa: E402
 from simloc.format import atomic_write_json, atomic_write_text  # noqa: E402
+from simloc.format.atomic import link_or_copy  # noqa: E402
 
 log = logging.getLogger("real_recording")
 METRICS = [("median_translation_m", "median translation (m)", "{:.3f}"),
@@ -199,19 +200,6 @@ def train_to(data: Path, model: str, cfg: TrainConfig, run: Path, epochs: int) -
     train(cfg)
 
 
-def link(src: Path, dst: Path) -> None:
-    """dst as a hard link to src (a copy where links fail); training replaces src atomically,
-    so the link keeps this stop's checkpoint."""
-    tmp = dst.with_name(dst.name + ".tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:
-        import shutil
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
 def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epochs: int, per_epoch: int,
              icp: bool, twin: Path | None, args, arm: Arm | None = None, init: Path | None = None,
              steps_before: int = 0) -> dict:
@@ -237,8 +225,8 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
         cfg.init = str(init) if init is not None else None
         train_to(arm.data, model, cfg, run, epochs)
         stop.mkdir(parents=True, exist_ok=True)
-        link(run / "best.pt", stop / "best.pt")
-        link(run / "last.pt", stop / "last.pt")
+        link_or_copy(run / "best.pt", stop / "best.pt")  # training replaces them atomically: the links
+        link_or_copy(run / "last.pt", stop / "last.pt")  # keep this stop's checkpoints
     train_s = time.time() - t0
     ev = dict(data=str(data), split="test", device=args.device, workers=0, progress=not args.no_progress)
     last = _evaluate(EvalConfig(checkpoint=str(stop / "last.pt"), out=str(stop / "eval_test_last"), **ev))

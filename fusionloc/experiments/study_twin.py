@@ -19,8 +19,6 @@ imports it.
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,6 +36,7 @@ from simloc.format import (
     split_sequences,
     world_frame_of,
 )
+from simloc.format.atomic import link_or_copy
 
 COUNTERFACTUAL_FORMAT = "fusionloc-counterfactual-depth/1"
 POSE_TOLERANCE = 1e-6  # the twin render replays the recorded poses: they must come back as written
@@ -159,16 +158,6 @@ def degrade_twin(render: Path, cond, out: Path, workers: int = 2) -> Path:
     return out
 
 
-def _link(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
-
-
 def no_surface_share(render: Path, data: Path, split: str) -> float:
     """Share of the pixels of `split`'s frames where the twin has no surface (its depth.ideal.png is 0)."""
     hit = total = 0
@@ -189,7 +178,7 @@ def assemble(data: Path, depth_from: Path, render: Path, out: Path, cond, info: 
     out.mkdir(parents=True, exist_ok=True)
     for name in ("TrainSplit.txt", "TestSplit.txt", "camera.json"):
         if (data / name).is_file():
-            _link(data / name, out / name)
+            link_or_copy(data / name, out / name)
     seqs = split_sequences(data, "all")
     frames = {}
     for s in seqs:
@@ -207,9 +196,9 @@ def assemble(data: Path, depth_from: Path, render: Path, out: Path, cond, info: 
                 raise TwinConditionError(f"{pose}: the twin was drawn at another pose than {ref.pose_path} "
                                          f"(max difference {np.abs(T_real - T_twin).max():.2e})")
             colour = ref.color_path
-            _link(colour, out / sequence_dir_name(s) / colour.name)
-            _link(depth, out / f"{rel}.depth.png")
-            _link(ref.pose_path, out / f"{rel}.pose.txt")
+            link_or_copy(colour, out / sequence_dir_name(s) / colour.name)
+            link_or_copy(depth, out / f"{rel}.depth.png")
+            link_or_copy(ref.pose_path, out / f"{rel}.pose.txt")
         frames[str(s)] = len(refs)
     manifest = {
         "format": COUNTERFACTUAL_FORMAT, "seed": 0, "sequences": seqs, "frames_per_sequence": frames,

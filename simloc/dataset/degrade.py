@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,7 +31,7 @@ from simloc.format import (
     write_camera_json,
     write_depth_png,
 )
-from simloc.format.atomic import temporary_path
+from simloc.format.atomic import link_or_copy
 from simloc.format.manifest import read_manifest
 from simloc.format.progress import progress as show_progress
 from simloc.sensors.base import FrameContext, frame_rng, get_sensor
@@ -52,27 +51,6 @@ class DegradeJob:
     K_depth: np.ndarray
     fps: float
     color: bool = False  # hand the frames' colour to the sensor (a registered rig: it is the depth view's)
-
-
-def link_or_copy(src: Path, dst: Path) -> None:
-    """Hard-link src to dst (replacing dst); copy through a temporary file when linking fails."""
-    try:
-        dst.unlink()
-    except FileNotFoundError:
-        pass
-    try:
-        os.link(src, dst)
-        return
-    except OSError:
-        pass
-    fd, tmp = temporary_path(dst)  # the mode of an ordinary new file, not mkstemp's 0600
-    os.close(fd)
-    try:
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def read_ideal_depth(path: Path) -> np.ndarray:

@@ -15,7 +15,7 @@ import simloc.render.job as job
 from simloc.commands.cli import _message, main
 from simloc.errors import SimlocError
 from simloc.format import atomic_write_bytes
-from simloc.format.atomic import file_mode
+from simloc.format.atomic import file_mode, link_or_copy
 from simloc.format.lock import FolderLockedError, acquire
 from tests.conftest import ROOT, run_cli
 from tests.simloc.test_render_cli import SMALL, file_bytes
@@ -134,3 +134,15 @@ def test_a_full_disk_names_the_file(tmp_path, monkeypatch):
 
 def test_locks_leave_no_file_behind(small_dataset):
     assert not list(Path(small_dataset).glob(".simloc*"))
+
+
+def test_link_or_copy_replaces_the_target_with_a_link_that_outlives_an_atomic_replace_of_its_source(tmp_path):
+    src, dst = tmp_path / "last.pt", tmp_path / "steps" / "last.pt"
+    dst.parent.mkdir()
+    dst.write_bytes(b"older")
+    atomic_write_bytes(src, b"epoch 1")
+    link_or_copy(src, dst)
+    assert dst.read_bytes() == b"epoch 1" and dst.stat().st_ino == src.stat().st_ino
+    atomic_write_bytes(src, b"epoch 2")  # training replaces its checkpoint: the link keeps epoch 1
+    assert dst.read_bytes() == b"epoch 1"
+    assert sorted(p.name for p in dst.parent.iterdir()) == ["last.pt"]  # no temporary left
