@@ -97,12 +97,24 @@ def per_frame(repeats: int) -> list[tuple[str, float]]:
     rows += [
         ("PNG encode, kinect_v1 depth (uint16): OpenCV libpng, zlib level 1, SUB filter",
          lambda: cv2.imencode(".png", noisy_mm, cv_params)),
-        ("PNG encode, kinect_v1 depth (uint16): simloc.format.png (ISA-L level 1, SUB filter)",
+        ("PNG encode, kinect_v1 depth (uint16): simloc.format.png (libdeflate level 1, SUB filter)",
          lambda: encode_png(noisy_mm, rgb=False)),
         ("PNG encode, colour (uint8 RGB): OpenCV libpng, zlib level 1, SUB filter",
          lambda: cv2.imencode(".png", rgb, cv_params)),
         ("PNG encode, colour (uint8 RGB): simloc.format.png", lambda: encode_png(rgb, rgb=True)),
     ]
+    try:  # the encoder before issue 22 §1 (faster, not deterministic): measured when installed
+        from isal import isal_zlib
+
+        from simloc.format.png import sub_filtered_rows
+        rows += [
+            ("PNG deflate, kinect_v1 depth: ISA-L level 1 (the writer before issue 22 §1)",
+             lambda: isal_zlib.compress(sub_filtered_rows(noisy_mm).tobytes(), 1)),
+            ("PNG deflate, colour: ISA-L level 1 (the writer before issue 22 §1)",
+             lambda: isal_zlib.compress(sub_filtered_rows(rgb).tobytes(), 1)),
+        ]
+    except ImportError:
+        pass
     out = []
     for name, fn in rows:
         wall, cpu = median_ms(fn, repeats)

@@ -40,8 +40,8 @@ def decode_depth_mm(depth_png: np.ndarray, scale: float = DEPTH_SCALE) -> np.nda
 def encode_png(image: np.ndarray, rgb: bool) -> bytes:
     """PNG bytes of an HxWx3 uint8 RGB image (rgb=True) or an HxW uint16/uint8 image.
 
-    simloc.format.png writes the file (ISA-L deflate, SUB-filtered rows): about 3.5x faster than
-    OpenCV's libpng writer at level 1 for files of the same size (benchmarks/sensors.py)."""
+    simloc.format.png writes the file (libdeflate level 1, SUB-filtered rows): about 1.6x faster
+    than OpenCV's libpng writer at level 1, with smaller files (benchmarks/sensors.py)."""
     if rgb != (np.ndim(image) == 3):
         raise ValueError(f"encode_png(rgb={rgb}) given a {np.shape(image)} image")
     return png.encode(image)

@@ -1,15 +1,21 @@
-"""PNG encoding for the dataset writers: libpng's format, Intel ISA-L's deflate.
+"""PNG encoding for the dataset writers: libpng's format, libdeflate's deflate.
 
 Every frame simloc writes is three or four PNGs, and at 640x480 zlib's deflate (the one OpenCV's
 libpng calls) costs about 4 ms of a 16-bit depth map even at level 1: it was the largest single
-cost of `simloc degrade`. ISA-L (the `isal` package) produces the same zlib stream format about
-3.5x faster and a little smaller, but libpng cannot be told to use it, so this module writes the
-four chunks a PNG needs (signature, IHDR, one IDAT, IEND) itself. Rows use the SUB filter, as
-the OpenCV writer did before. Reading stays with OpenCV (any PNG a user brings must decode).
+cost of `simloc degrade`. libdeflate (the `deflate` package) writes the same zlib stream format
+about 1.6x faster than zlib at level 1 and 6-14 % smaller, but libpng cannot be told to use it,
+so this module writes the four chunks a PNG needs (signature, IHDR, one IDAT, IEND) itself. Rows
+use the SUB filter, as the OpenCV writer did before. Reading stays with OpenCV (any PNG a user
+brings must decode).
 
-The bytes are a function of the pixels (and of DEFLATE_LEVEL): tests/simloc/test_reproducible_bytes.py
-encodes the same frames in processes with garbage-filled, debug and multi-threaded allocators and, when
-qemu-user is there, on emulated CPUs without AVX-512/AVX2/AVX, and compares every hash.
+The bytes are a function of the pixels (and of DEFLATE_LEVEL and libdeflate's version): libdeflate
+compresses a whole buffer per call from freshly initialised match-finder tables, with no streaming
+state, no threads and no CPU-dependent choice of matches. Intel ISA-L, the encoder before it (2.4x
+faster than libdeflate), gave two different streams for the same rows about once in a few thousand
+frames (tests/data/png-two-streams), which broke byte-identical resumes and shards (issue 22 §1).
+tests/simloc/test_reproducible_bytes.py encodes the same frames in processes with garbage-filled,
+debug and multi-threaded allocators and, when qemu-user is there, on emulated CPUs without
+AVX-512/AVX2/AVX, and compares every hash.
 """
 
 from __future__ import annotations
@@ -17,12 +23,12 @@ from __future__ import annotations
 import struct
 import zlib
 
+import deflate
 import numpy as np
-from isal import isal_zlib
 
 SIGNATURE = b"\x89PNG\r\n\x1a\n"
-# ISA-L level 1: the fastest level that still searches for matches (level 0 is Huffman with
-# a tiny window and gives files about 30 % larger)
+# libdeflate level 1: its fastest level that searches for matches (level 0 stores the rows
+# uncompressed, files 5-10x larger for depth)
 DEFLATE_LEVEL = 1
 
 # (dtype, channels) -> (bit depth, PNG colour type)
@@ -66,5 +72,5 @@ def encode(image: np.ndarray) -> bytes:
     h, w = image.shape[:2]
     bit_depth, colour_type = fmt
     header = struct.pack(">IIBBBBB", w, h, bit_depth, colour_type, 0, 0, 0)
-    data = isal_zlib.compress(sub_filtered_rows(image).tobytes(), DEFLATE_LEVEL)
+    data = deflate.zlib_compress(sub_filtered_rows(image).tobytes(), DEFLATE_LEVEL)
     return SIGNATURE + _chunk(b"IHDR", header) + _chunk(b"IDAT", data) + _chunk(b"IEND", b"")

@@ -1,9 +1,10 @@
 """The bytes simloc writes are a function of the pixels and the settings only (issue 22 §1):
 whatever process, allocator state, thread, worker count or shard wrote them.
 
-The PNG writer (simloc.format.png: ISA-L level-1 deflate) is the part whose output could depend on
-hidden state: its level buffer comes from malloc uninitialised, its stream state lives on the
-stack, the library picks SSE/AVX2/AVX-512 code at run time, and it runs with the GIL released. So
+The PNG writer (simloc.format.png: libdeflate level 1; ISA-L before it, which once gave two
+streams for one image: tests/data/png-two-streams) is the part whose output could depend on hidden
+state: its buffers come from malloc, the library picks SSE/AVX2/AVX-512 code at run time, and it
+may run with the GIL released. So
 the same images are encoded in several processes, each under another allocator setting
 (malloc filling new blocks with garbage and taking every block from the heap, CPython's debug
 allocator with its other alignment and fill, several threads at once), in shuffled orders and
@@ -26,6 +27,7 @@ import pytest
 
 from simloc.format import png
 from tests.conftest import ROOT, TUM_FRAMES, run_cli
+from tests.simloc.test_png_two_streams import recorded_pixels
 from tests.simloc.test_render_cli import byte_differences, file_bytes
 
 WORKER = [sys.executable, "-m", "tests.simloc.encode_worker"]
@@ -57,6 +59,7 @@ def _images(small_dataset: Path) -> tuple[dict, dict]:
     flat = np.full((480, 640), 2000, np.uint16)
     flat[100:300, 200:500] = 65535
     images["flat depth with a hole"] = flat
+    images["ISA-L's two-stream depth"] = recorded_pixels()
     for name in images:
         expected.setdefault(name, _sha(png.encode(np.ascontiguousarray(images[name]))))
     return {k: np.ascontiguousarray(v) for k, v in images.items()}, expected
@@ -87,7 +90,7 @@ def _check(results, expected, repeats):
 
 def test_png_bytes_depend_only_on_the_pixels(small_dataset, tmp_path):
     images, expected = _images(small_dataset)
-    assert sum(n.endswith(".color.png") for n in images) == 8 and len(images) == 4 * 8 + 4
+    assert sum(n.endswith(".color.png") for n in images) == 8 and len(images) == 4 * 8 + 5
     np.savez(tmp_path / "images.npz", **images)
     repeats = 3
     _check(_encode_elsewhere(tmp_path / "images.npz", SETTINGS, repeats), expected, repeats)
@@ -105,7 +108,7 @@ def test_a_planted_dependence_on_hidden_state_is_caught(small_dataset, tmp_path)
 
 @pytest.mark.slow
 def test_png_bytes_are_the_same_on_other_cpus(small_dataset, tmp_path):
-    """ISA-L picks its code by the CPU (SSE4.2, AVX, AVX2, AVX-512): the same bytes from each.
+    """libdeflate (as ISA-L did) picks its code by the CPU (SSE4.2, AVX, AVX2, AVX-512): the same bytes from each.
     Needs qemu-user (`qemu-x86_64`, Debian's qemu-user) to run the worker on emulated CPUs."""
     qemu = shutil.which("qemu-x86_64")
     if qemu is None:
