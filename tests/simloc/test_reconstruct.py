@@ -193,6 +193,20 @@ def test_prefetch_keeps_order_and_runs_a_bounded_way_ahead():
     assert taken == list(range(40))
 
 
+def test_a_corrupt_frame_in_the_middle_stops_fusion_naming_the_file(tmp_path):
+    """Frames are decoded in loader threads ahead of fusion: a frame that cannot be decoded, in the
+    middle of the split, ends the job with the DatasetFormatError that names it, and no mesh is written."""
+    from simloc.format import DatasetFormatError
+
+    root = write_box_dataset(tmp_path / "box", train_sequences=1, test_sequences=1, frames=12, width=40, height=30)
+    bad = root / "seq-01" / "frame-000007.depth.png"
+    bad.write_bytes(bad.read_bytes()[:40])
+    out = tmp_path / "t.ply"
+    with pytest.raises(DatasetFormatError, match="frame-000007.depth.png"):
+        reconstruct(ReconstructConfig(data=str(root), out=str(out), progress=False))
+    assert not out.exists() and not list(tmp_path.glob(".t.ply.*"))
+
+
 def test_colour_to_depth_is_identity_for_a_registered_rig():
     rig = CameraRig(width=8, height=6)
     d = np.ones((6, 8), np.float32)
