@@ -96,6 +96,16 @@ def test_png_bytes_depend_only_on_the_pixels(small_dataset, tmp_path):
     _check(_encode_elsewhere(tmp_path / "images.npz", SETTINGS, repeats), expected, repeats)
 
 
+@pytest.mark.slow
+def test_png_bytes_depend_only_on_the_pixels_over_thousands_of_encodes(small_dataset, tmp_path):
+    """The same check at 100 encodes of every image in each of the four processes (14 800 encodes):
+    ISA-L's two streams came about once in a few thousand frames, so a rare case has room to show."""
+    images, expected = _images(small_dataset)
+    np.savez(tmp_path / "images.npz", **images)
+    repeats = 100
+    _check(_encode_elsewhere(tmp_path / "images.npz", SETTINGS, repeats), expected, repeats)
+
+
 def test_a_planted_dependence_on_hidden_state_is_caught(small_dataset, tmp_path):
     """The same check fails for an encoder whose bytes depend on something besides the pixels
     (here a deflate level drawn at random per encode), so its agreement above is not vacuous."""
