@@ -514,9 +514,12 @@ def plot_curve(rows: list[dict], path: Path) -> None:
         ax.set_xlabel("optimisation steps (dotted: the demo's budget)")
         ax.set_ylabel(title)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8, loc="lower left")
+    # one legend under both panels: inside a panel it covered the validation curves
+    handles, labels = axes[0].get_legend_handles_labels()
+    rows_of_legend = -(-len(labels) // 4)
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=4, frameon=False)
     fig.suptitle("Real only: test error (last.pt, best.pt) and validation error against optimisation steps")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.045 * rows_of_legend + 0.02, 1, 1))
     _save(fig, path)
     plt.close(fig)
 
