@@ -5,7 +5,8 @@ its depth is replaced by a digital twin's depth rendered at that pose through a 
 - `real`: the dataset as it is (the depth as captured);
 - `twin:SENSOR_SPEC`: the twin (`simloc reconstruct`, fused from training frames only) drawn at
   every frame's pose in the recording's depth camera (`simloc render --scene TWIN --trajectory REAL
-  --rig source --sensor ideal`, once per study), then through the sensor model (`simloc degrade`, or
+  --rig registered --sensor ideal`, once per study: the depth camera, with the colour drawn in it for
+  sensors that read it), then through the sensor model (`simloc degrade`, or
   a stereo render for `twin:stereo`); SENSOR_SPEC is the study's sensor grammar (`ideal`,
   `kinect_v1@2`, `kinect_v1:profile=PATH`, `stereo`, ...).
 
@@ -126,13 +127,14 @@ def _complete(root: Path) -> bool:
         return False
 
 
-def render_twin(data: Path, twin: Path, out: Path, sensor: str, workers: int = 2) -> Path:
-    """The twin drawn at every pose of `data` (all its sequences) in the recording's rig and size,
-    through `sensor` (ideal or stereo); a finished render is reused, an interrupted one resumed."""
+def render_twin(data: Path, twin: Path, out: Path, sensor: str, workers: int = 2, rig_name: str = "source") -> Path:
+    """The twin drawn at every pose of `data` (all its sequences) at the recording's size, through
+    `sensor` (ideal or stereo), in the recording's rig (`source`) or with the colour drawn in the depth
+    camera (`registered`: the same depth bytes); a finished render is reused, an interrupted one resumed."""
     if _complete(out):
         return out
     rig = read_rig(data)
-    args = ["render", "--scene", str(twin), "--trajectory", str(data), "--sensor", sensor, "--rig", "source",
+    args = ["render", "--scene", str(twin), "--trajectory", str(data), "--sensor", sensor, "--rig", rig_name,
             "--width", str(rig.width), "--height", str(rig.height), "--out", str(out),
             "--workers", str(workers), "--no-progress"]
     if out.exists():
@@ -217,14 +219,21 @@ def assemble(data: Path, depth_from: Path, render: Path, out: Path, cond, info: 
     return out
 
 
+IDEAL_RENDER = "_twin-render-ideal-registered"
+
+
 def make_twin_dataset(data: Path, twin: Path, cond, datasets: Path, out: Path, workers: int = 2) -> Path:
     """The dataset of condition `twin:...` at `out` (made once; the twin's renders shared between
     conditions under `datasets/_twin-render-*`)."""
     if _complete(out):
         return out
     info = read_twin(twin, data)
-    with _shared(datasets, "_twin-render-ideal"):
-        ideal = render_twin(data, twin, datasets / "_twin-render-ideal", "ideal", workers)
+    # Drawn with the colour in the depth camera (--rig registered): the depth is the same as in the
+    # recording's rig, and a sensor whose holes follow the surface's colour (kinect_v1's appearance
+    # term, as in a calibrated profile) reads the colour of the depth camera's view from it. The
+    # condition's colour is the recording's own (assemble), never this render's.
+    with _shared(datasets, IDEAL_RENDER):
+        ideal = render_twin(data, twin, datasets / IDEAL_RENDER, "ideal", workers, rig_name="registered")
     if cond.sensor == "ideal" and cond.noise_scale is None and not cond.off and not cond.near_mode \
             and cond.profile is None:
         depth_from = ideal

@@ -165,6 +165,27 @@ def test_twin_depth_at_the_recorded_poses_with_real_colour_and_poses(recording, 
     assert make_condition_dataset(rec, parse_condition("real"), datasets / "real", 1, twin) == rec
 
 
+def test_a_profile_whose_holes_follow_the_colour_runs_as_a_twin_condition(recording, tmp_path):
+    """kinect_v1's appearance term reads the colour of the depth camera's view. The recording's rig
+    is not registered, so the twin is drawn with its colour in the depth camera (the same depth as in
+    the recording's rig), and a calibrated profile with the term is a condition like any other."""
+    rec, twin = recording
+    profile = tmp_path / "appearance.json"
+    profile.write_text(json.dumps({"format": "simloc-sensor-profile/1", "sensor": "kinect_v1",
+                                   "params": {"hole_features": ["dark", "depth"], "hole_coef": [-1.0, 1.2, 0.3]}}))
+    datasets = tmp_path / "datasets"
+    plain = make_condition_dataset(rec, parse_condition("twin:kinect_v1"), datasets / "plain", 1, twin)
+    ds = make_condition_dataset(rec, parse_condition(f"twin:kinect_v1:profile={profile}"), datasets / "app", 1, twin)
+    render = json.loads((datasets / "_twin-render-ideal-registered" / "camera.json").read_text())
+    assert render["registered"] and render["depth"] == read_camera_json(rec / "camera.json").to_json()["depth"]
+    names = sorted(_frames(rec))
+    holes = [(read_depth_png(ds / f"{n}.depth.png") == 0).mean() - (read_depth_png(plain / f"{n}.depth.png") == 0).mean()
+             for n in names]
+    assert min(holes) >= 0 and np.mean(holes) > 0.01  # the term adds holes to the same draw
+    for n, ref in _frames(rec).items():  # the colour is still the recording's own
+        assert (ds / f"{n}.color.png").read_bytes() == ref.color_path.read_bytes()
+
+
 def test_a_twin_of_another_world_or_of_the_test_frames_is_refused(recording, tmp_path):
     rec, twin = recording
     read_twin(twin, rec)  # the good one passes
