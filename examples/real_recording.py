@@ -35,7 +35,8 @@ changes) and the run folders OUT/runs/<model>/seed<k>/ for real only, OUT/runs/<
 seed<k>/ for the others (twin-then-real: one folder per budget, twin-<steps of the twin phase>/),
 with steps-<N>/ per stop: links to that stop's best.pt and last.pt, eval_test[_icp]/ and
 eval_test_last/. Resumable: a finished stop is skipped, an interrupted run continues from its
-last.pt.
+last.pt. `--collect --publish DIR --session S` merges OUT's rows, as session S, into tables
+published in DIR (docs/real) whose run folders are gone, keeping DIR's rows of other sessions.
 """
 
 from __future__ import annotations
@@ -375,7 +376,7 @@ def goals(summary: list[dict], pairs: list[dict]) -> list[str]:
         ci = f"± {100 * rh:.0f}" if np.isfinite(rh) else "(one seed: no interval)"
         lines.append(f"- real+twin against real, {p['model']} at {p['multiple']:g}x: {100 * rm:+.0f} % "
                      f"{ci} (seeds {p['seeds']}): goal (at least 40 % lower, beyond the interval) "
-                     f"**{'met' if met else 'not met'}**" + ("" if met else f" ({p['verdict']})") + ".")
+                     f"**{'met' if met else 'not met'}**" + ("" if met else f" ({p['verdict']})") + _of(p) + ".")
     for r in summary:
         if r["variant"] != "twin" or not r.get("best_median_translation_m_n"):
             continue
@@ -385,8 +386,12 @@ def goals(summary: list[dict], pairs: list[dict]) -> list[str]:
                 "does not beat the floor beyond its interval")
         ci = f"± {h:.3f}" if np.isfinite(h) else "(one seed: no interval)"
         lines.append(f"- twin only, {r['model']} at {r['multiple']:g}x: {m:.3f} {ci} m against the floor "
-                     f"{floor:.3f} m: **{said}**.")
+                     f"{floor:.3f} m: **{said}**{_of(r)}.")
     return lines
+
+
+def _of(r: dict) -> str:
+    return f" (session {r['session']})" if r.get("session") is not None else ""
 
 
 def _pm(m, h, f) -> str:
@@ -400,8 +405,15 @@ def _budget(r: dict) -> str:
     return f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
 
 
+def _session(r: dict) -> str:
+    """' | S |' for a row of a published table that merges sessions (`--publish`), else ''."""
+    return f" {r['session']} |" if r.get("session") is not None else ""
+
+
 def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None) -> str:
     variants = list(dict.fromkeys(r["variant"] for r in summary))
+    sess = " session |" if any(r.get("session") is not None for r in summary) else ""
+    dash = "---|" if sess else ""
     lines = ["# A real recording: real only, with its twin's views, then ICP against its twin", "",
              f"Data: `{meta['data']}` (train: {meta['train_frames']} frames after the held-out validation "
              f"blocks; test: {meta['test_frames']} frames). Budget: multiples of the demo's {demo_steps()} "
@@ -411,30 +423,38 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
              "column; no interval with one seed). best.pt: selected on the held-out training frames "
              "(spread blocks of the real training split, for every variant) among the epochs of that budget; "
              "last.pt: the last epoch of that budget.", ""]
+    sessions = meta.get("sessions") or {}
     if set(variants) - {"real"}:
-        lines += [f"Variants: {', '.join(variants)}. Views: `{meta.get('views')}` ({meta.get('views_frames')} frames). "
+        views = "; ".join(f"session {k}: `{m.get('views')}` ({m.get('views_frames')} frames)"
+                          for k, m in sessions.items() if m.get("views")) if sessions else \
+            f"`{meta.get('views')}` ({meta.get('views_frames')} frames)"
+        lines += [f"Variants: {', '.join(variants)}. Views: {views}. "
                   f"real+twin: a share {meta.get('extra_ratio')} of every batch are views; twin: views only; "
                   f"twin-then-real: the twin run's last.pt after the budget's twin steps, then real frames.", ""]
+    if sessions:
+        lines += [f"Sessions: {', '.join(sessions)} (the last column): each session's rows are its own runs "
+                  "(twin, views and runs rebuilt), never pooled with another's; pairs are within a session.", ""]
     lines += [f"Floor (always answering the mean training position): median {meta['floor_m']:.3f} m.", ""]
     for ckpt in ("best", "last"):
         lines += [f"## {ckpt}.pt on the test split", "",
-                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in METRICS) + " | seeds |",
-                  "|---|---|---|" + "---|" * len(METRICS) + "---|"]
+                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in METRICS) + " | seeds |" + sess,
+                  "|---|---|---|" + "---|" * len(METRICS) + "---|" + dash]
         for r in summary:
             cells = [_pm(r[f"{ckpt}_{k}"], r[f"{ckpt}_{k}_ci95"], f) for k, _, f in METRICS]
             lines.append(f"| {r['variant']} | {r['model']} | {_budget(r)} | " + " | ".join(cells)
-                         + f" | {r['seed_list']} |")
+                         + f" | {r['seed_list']} |" + _session(r))
         lines.append("")
     icp = [r for r in summary if r.get("best_refined_within_5cm_5deg_n")]
     if icp:
         lines += ["## best.pt + ICP against the twin", "",
-                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in ICP_METRICS) + " | seeds |",
-                  "|---|---|---|" + "---|" * len(ICP_METRICS) + "---|"]
+                  "| variant | model | budget (steps) | " + " | ".join(t for _, t, _ in ICP_METRICS) + " | seeds |"
+                  + sess,
+                  "|---|---|---|" + "---|" * len(ICP_METRICS) + "---|" + dash]
         for r in icp:
             seeds = r["best_refined_within_5cm_5deg_n"]
             cells = [_pm(r[f"best_{k}"], r[f"best_{k}_ci95"], f) for k, _, f in ICP_METRICS]
             lines.append(f"| {r['variant']} | {r['model']} | {_budget(r)} | " + " | ".join(cells)
-                         + f" | {seeds} of {r['seed_list']} |")
+                         + f" | {seeds} of {r['seed_list']} |" + _session(r))
         lines += ["", "The ground truth is a tracked estimate: below about a centimetre the precision "
                   "measures the labels as much as the method.", ""]
     if pairs:
@@ -442,8 +462,9 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
                   "Change = variant minus real only, per seed, then mean ± 95 % interval over the seeds "
                   "(relative: the change over real only's value). A change whose interval holds 0 is "
                   "no difference. best.pt unless the metric says last.pt.", "",
-                  "| variant | model | budget | metric | real only | variant | change | relative | verdict | seeds |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| variant | model | budget | metric | real only | variant | change | relative | verdict | seeds |"
+                  + sess,
+                  "|---|---|---|---|---|---|---|---|---|---|" + dash]
         fmt = {k: f for k, _, f, _ in PAIRED}
         for p in pairs:
             f = fmt[p["metric"]]
@@ -455,7 +476,7 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
                 ch += f" ± {plain.format(p['change_ci95'])}"
             lines.append(f"| {p['variant']} | {p['model']} | {p['multiple']:g}x | {p['title']} | "
                          f"{plain.format(p['real'])} | {plain.format(p['variant_mean'])} | {ch} | {rel} | "
-                         f"{p['verdict']} | {p['seeds']} |")
+                         f"{p['verdict']} | {p['seeds']} |" + _session(p))
         lines.append("")
         g = goals(summary, pairs)
         if g:
@@ -552,14 +573,16 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(sum(widths), 4.6), squeeze=False,
                              gridspec_kw={"width_ratios": widths})
     for ax, (key, title, recs) in zip(axes[0], panels):
-        labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x" for r in recs]
+        labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x"
+                  + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
             ax.bar(i, r[key], width=0.6, color=colour, alpha=0.35)
             if np.isfinite(r[f"{key}_ci95"]):
                 ax.errorbar(i, r[key], yerr=r[f"{key}_ci95"], color="k", capsize=4, ls="none")
             v = [x[key] for x in rows if x["model"] == r["model"] and variant_of(x) == r["variant"]
-                 and abs(x["multiple"] - r["multiple"]) < 1e-9 and x.get(key) is not None]
+                 and abs(x["multiple"] - r["multiple"]) < 1e-9 and x.get(key) is not None
+                 and x.get("session") == r.get("session")]
             ax.plot(np.full(len(v), i), v, "o", color=colour, ms=4)
         handles = [Patch(color=VARIANT_COLOURS.get(v, "tab:grey"), alpha=0.5, label=v)
                    for v in dict.fromkeys(r["variant"] for r in recs)]
@@ -618,6 +641,66 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(path, buf.getvalue())
+
+
+def _read_csv(path: Path) -> list[dict]:
+    """Rows of a table written by _write_csv, numbers as numbers ('' -> None)."""
+    def num(v: str):
+        if v == "":
+            return None
+        for kind in (int, float):
+            try:
+                return kind(v)
+            except ValueError:
+                pass
+        return v
+    with open(path, newline="") as f:
+        return [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def publish(out: Path, dest: Path, budgets: list[float], meta: dict, session: str,
+            untagged: str | None = None) -> None:
+    """Merge OUT's rows (tagged `session`) into the tables published in DEST (results.{md,csv,json,
+    png}, paired.csv, curve.csv), whose run folders may be gone: DEST's rows of `session` are
+    replaced, the others kept; DEST's rows without a session are those of `untagged` (refused
+    when it is not given). Summaries and pairs are made per session, never across sessions."""
+    rows = collect_rows(out)
+    if not rows:
+        raise FusionlocError(f"--publish: no finished stop under {out / 'runs'}")
+    meta = {**meta, "test_frames": rows[-1]["test_frames"], "floor_m": rows[-1]["floor_mean_position_m"]}
+    new = {"rows": rows, "summary": summarise(rows, budgets), "paired": paired(rows, budgets)}
+    old = {"rows": [], "summary": [], "paired": []}
+    sessions = {}
+    if (dest / "results.json").is_file():
+        res = json.loads((dest / "results.json").read_text())
+        old.update(summary=res["summary"], paired=res.get("paired", []))
+        old["rows"] = _read_csv(dest / "curve.csv") if (dest / "curve.csv").is_file() else []
+        sessions = res["meta"].get("sessions") or ({untagged: res["meta"]} if untagged is not None else {})
+    for part, recs in old.items():
+        for r in recs:
+            if r.get("session") is None:
+                if untagged is None:
+                    raise FusionlocError(f"--publish {dest}: its {part} rows carry no session; give "
+                                         "--published-session LABEL (the session that published them)")
+                r["session"] = untagged
+            r["session"] = str(r["session"])
+    order = {v: i for i, v in enumerate(rv.VARIANTS)}
+    merged = {}
+    for part in ("rows", "summary", "paired"):
+        recs = [r for r in old[part] if r["session"] != session] + [{**r, "session": session} for r in new[part]]
+        merged[part] = sorted(recs, key=lambda r: (order.get(variant_of(r), 99), r["model"], r["multiple"],
+                                                   r["session"], r.get("seed", 0), r.get("steps", 0)))
+    sessions = {**{k: v for k, v in sessions.items() if k != session}, session: meta}
+    meta = {**meta, "sessions": dict(sorted(sessions.items()))}
+    dest.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(dest / "results.json", {"meta": meta, "summary": merged["summary"], "paired": merged["paired"]})
+    _write_csv(dest / "results.csv", merged["summary"])
+    _write_csv(dest / "curve.csv", merged["rows"])
+    if merged["paired"]:
+        _write_csv(dest / "paired.csv", [{k: (";".join(f"{x:.6g}" for x in v) if isinstance(v, list) else v)
+                                          for k, v in p.items()} for p in merged["paired"]])
+    atomic_write_text(dest / "results.md", results_md(merged["summary"], meta, merged["paired"]))
+    plot_results(merged["summary"], merged["rows"], dest / "results.png")
 
 
 @dataclass
@@ -712,6 +795,12 @@ def main(argv=None) -> int:
                         "budget: every run to the smallest budget first, then to the next")
     p.add_argument("--collect", action="store_true",
                    help="only rebuild the tables and figures from the finished stops under --out")
+    p.add_argument("--publish", default=None, metavar="DIR",
+                   help="with --collect: merge OUT's rows, as session --session, into the tables published in "
+                        "DIR (e.g. docs/real), keeping DIR's rows of other sessions")
+    p.add_argument("--session", default=None, help="--publish: the label of OUT's rows")
+    p.add_argument("--published-session", default=None,
+                   help="--publish: the session of DIR's rows that carry none (tables published before sessions)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
@@ -738,6 +827,8 @@ def _main(args) -> int:
                          "expected comma-separated integers") from None
     curve, budgets = floats(args.curve, "--curve"), floats(args.budgets, "--budgets")
     icp_budgets = floats(args.icp_budgets, "--icp-budgets") if args.icp_budgets.strip() else []
+    if args.publish and not (args.collect and args.session):
+        raise SystemExit("--publish DIR: needs --collect and --session LABEL")
     if not 0 <= args.twin_phase < 1:
         raise SystemExit(f"--twin-phase {args.twin_phase}: expected a share of the budget in [0, 1)")
     SevenScenesReader(data, "test")  # the test split reads, before anything runs
@@ -753,6 +844,8 @@ def _main(args) -> int:
         [(v, m, s) for v in variants for m in models for s in seeds]
     if args.collect:
         write_outputs(out, budgets, meta)
+        if args.publish:
+            publish(out, Path(args.publish), budgets, meta, args.session, args.published_session)
         jobs = []
     levels = sorted({b for v, m, s in jobs for b in plan.ladder(v, m, s)}) if args.order == "budget" else [math.inf]
     for upto in levels:

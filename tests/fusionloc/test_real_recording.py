@@ -90,3 +90,48 @@ def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
     assert row["ratio"] == pytest.approx(test[row["picked_epoch"]] / min(test.values()))
     assert row["within_tolerance"] == (row["ratio"] <= 1.15)
     assert np.isfinite(row["ratio"]) and row["ratio"] >= 1.0
+
+
+def _fake_stops(out: Path, values: dict) -> None:
+    """row.json (and the run's metrics.csv) of finished 1x stops: values[(variant, seed)] is the
+    best.pt median translation; the other metrics follow from it."""
+    for (variant, seed), t in values.items():
+        run = out / "runs" / ("" if variant == "real" else variant) / "fusionloc" / f"seed{seed}"
+        stop = run / "steps-00540"
+        stop.mkdir(parents=True)
+        (run / "metrics.csv").write_text("epoch,val_median_translation_m,val_median_rotation_deg\n1,0.3,9.0\n")
+        row = {"model": "fusionloc", "variant": variant, "seed": seed, "multiple": 1.0, "epochs": 54, "steps": 540,
+               "steps_before": 0, "best_epoch": 50, "floor_mean_position_m": 0.49, "test_frames": 200,
+               "run": str(stop), "best_median_translation_m": t, "best_median_rotation_deg": 10.0 + t,
+               "best_within_25cm_25deg": 1 - t, "last_median_translation_m": t + 0.01,
+               "last_median_rotation_deg": 11.0, "last_within_25cm_25deg": 0.5}
+        (stop / "row.json").write_text(json.dumps(row))
+
+
+def test_publish_adds_a_sessions_rows_and_keeps_the_others(rec, tmp_path):
+    meta = {"data": "rec", "batch_size": 32, "train_frames": 350, "steps_per_epoch": 10}
+    published, new = tmp_path / "published", tmp_path / "new"
+    _fake_stops(published, {("real", 0): 0.35, ("real", 1): 0.37, ("real+twin", 0): 0.33, ("real+twin", 1): 0.34})
+    rec.write_outputs(published, [1.0], meta)  # tables published before sessions: no session column
+    _fake_stops(new, {("real", 0): 0.40, ("real", 1): 0.30, ("real+twin", 0): 0.20, ("real+twin", 1): 0.25})
+    before = json.loads((published / "results.json").read_text())
+    with pytest.raises(rec.FusionlocError, match="--published-session"):
+        rec.publish(new, published, [1.0], meta, "7")
+    for _ in range(2):  # publishing the same session again replaces its rows
+        rec.publish(new, published, [1.0], meta, "7", untagged="6")
+        res = json.loads((published / "results.json").read_text())
+        assert [(r["variant"], r["session"]) for r in res["summary"]] == [
+            ("real", "6"), ("real", "7"), ("real+twin", "6"), ("real+twin", "7")]
+        assert list(res["meta"]["sessions"]) == ["6", "7"]
+    old = {(r["variant"], r["multiple"]): r for r in before["summary"]}
+    for r in res["summary"]:  # the old rows unchanged, the new ones the new stops' statistics
+        if r["session"] == "6":
+            assert {k: v for k, v in r.items() if k != "session"} == pytest.approx(
+                old[(r["variant"], r["multiple"])], nan_ok=True)
+    (p7,) = [p for p in res["paired"] if p["session"] == "7" and p["metric"] == "best_median_translation_m"]
+    assert p7["change_per_seed"] == pytest.approx([0.20 - 0.40, 0.25 - 0.30])  # paired within session 7 only
+    curve = rec._read_csv(published / "curve.csv")
+    assert sorted((r["session"], r["variant"], r["seed"]) for r in curve) == sorted(
+        (s, v, k) for s in (6, 7) for v in ("real", "real+twin") for k in (0, 1))
+    md = (published / "results.md").read_text()
+    assert "| seeds | session |" in md and "| 0,1 | 7 |" in md and "(session 7)" in md
