@@ -281,7 +281,7 @@ def make_twin(data: Path, out: Path) -> Path:
 
 def variant_of(row: dict) -> str:
     """A row's variant (rows written before variants existed are real only)."""
-    return row.get("variant", "real")
+    return row.get("variant") or "real"
 
 
 def _groups(rows: list[dict]) -> list[tuple[str, str]]:

@@ -92,7 +92,7 @@ def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
     assert np.isfinite(row["ratio"]) and row["ratio"] >= 1.0
 
 
-def _fake_stops(out: Path, values: dict) -> None:
+def _fake_stops(out: Path, values: dict, old: bool = False) -> None:
     """row.json (and the run's metrics.csv) of finished 1x stops: values[(variant, seed)] is the
     best.pt median translation; the other metrics follow from it."""
     for (variant, seed), t in values.items():
@@ -105,13 +105,16 @@ def _fake_stops(out: Path, values: dict) -> None:
                "run": str(stop), "best_median_translation_m": t, "best_median_rotation_deg": 10.0 + t,
                "best_within_25cm_25deg": 1 - t, "last_median_translation_m": t + 0.01,
                "last_median_rotation_deg": 11.0, "last_within_25cm_25deg": 0.5}
+        if variant == "real" and old:
+            del row["variant"]  # a row written before variants existed: real only
         (stop / "row.json").write_text(json.dumps(row))
 
 
 def test_publish_adds_a_sessions_rows_and_keeps_the_others(rec, tmp_path):
     meta = {"data": "rec", "batch_size": 32, "train_frames": 350, "steps_per_epoch": 10}
     published, new = tmp_path / "published", tmp_path / "new"
-    _fake_stops(published, {("real", 0): 0.35, ("real", 1): 0.37, ("real+twin", 0): 0.33, ("real+twin", 1): 0.34})
+    _fake_stops(published, {("real", 0): 0.35, ("real", 1): 0.37, ("real+twin", 0): 0.33, ("real+twin", 1): 0.34},
+                old=True)
     rec.write_outputs(published, [1.0], meta)  # tables published before sessions: no session column
     _fake_stops(new, {("real", 0): 0.40, ("real", 1): 0.30, ("real+twin", 0): 0.20, ("real+twin", 1): 0.25})
     before = json.loads((published / "results.json").read_text())
@@ -130,8 +133,8 @@ def test_publish_adds_a_sessions_rows_and_keeps_the_others(rec, tmp_path):
                 old[(r["variant"], r["multiple"])], nan_ok=True)
     (p7,) = [p for p in res["paired"] if p["session"] == "7" and p["metric"] == "best_median_translation_m"]
     assert p7["change_per_seed"] == pytest.approx([0.20 - 0.40, 0.25 - 0.30])  # paired within session 7 only
-    curve = rec._read_csv(published / "curve.csv")
-    assert sorted((r["session"], r["variant"], r["seed"]) for r in curve) == sorted(
-        (s, v, k) for s in (6, 7) for v in ("real", "real+twin") for k in (0, 1))
+    curve = rec._read_csv(published / "curve.csv")  # in table order; rows without a variant are real only
+    assert [(rec.variant_of(r), r["session"], r["seed"]) for r in curve] == [
+        (v, s, k) for v in ("real", "real+twin") for s in (6, 7) for k in (0, 1)]
     md = (published / "results.md").read_text()
     assert "| seeds | session |" in md and "| 0,1 | 7 |" in md and "(session 7)" in md
