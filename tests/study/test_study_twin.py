@@ -179,8 +179,8 @@ def test_a_profile_whose_holes_follow_the_colour_runs_as_a_twin_condition(record
     render = json.loads((datasets / "_twin-render-ideal-registered" / "camera.json").read_text())
     assert render["registered"] and render["depth"] == read_camera_json(rec / "camera.json").to_json()["depth"]
     names = sorted(_frames(rec))
-    holes = [(read_depth_png(ds / f"{n}.depth.png") == 0).mean() - (read_depth_png(plain / f"{n}.depth.png") == 0).mean()
-             for n in names]
+    holes = [(read_depth_png(ds / f"{n}.depth.png") == 0).mean()
+             - (read_depth_png(plain / f"{n}.depth.png") == 0).mean() for n in names]
     assert min(holes) >= 0 and np.mean(holes) > 0.01  # the term adds holes to the same draw
     for n, ref in _frames(rec).items():  # the colour is still the recording's own
         assert (ds / f"{n}.color.png").read_bytes() == ref.color_path.read_bytes()
