@@ -619,7 +619,7 @@ def write_outputs(out: Path, budgets: list[float], meta: dict) -> None:
     rows = collect_rows(out)
     if not rows:
         return
-    meta = {**meta, "test_frames": rows[-1]["test_frames"], "floor_m": rows[-1]["floor_mean_position_m"]}
+    meta = _with_test(meta, rows)
     atomic_write_json(out / "curve.json", {"meta": meta, "rows": rows})
     _write_csv(out / "curve.csv", rows)
     summary = summarise(rows, budgets)
@@ -628,8 +628,7 @@ def write_outputs(out: Path, budgets: list[float], meta: dict) -> None:
         atomic_write_json(out / "results.json", {"meta": meta, "summary": summary, "paired": pairs})
         _write_csv(out / "results.csv", summary)
         if pairs:
-            _write_csv(out / "paired.csv", [{k: (";".join(f"{x:.6g}" for x in v) if isinstance(v, list) else v)
-                                             for k, v in p.items()} for p in pairs])
+            _write_paired_csv(out / "paired.csv", pairs)
         atomic_write_text(out / "results.md", results_md(summary, meta, pairs))
         plot_results(summary, rows, out / "results.png")
     real = [r for r in rows if variant_of(r) == "real"]
@@ -644,6 +643,17 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(path, buf.getvalue())
+
+
+def _with_test(meta: dict, rows: list[dict]) -> dict:
+    """meta with the test split's size and the mean-position floor, as the rows measured them."""
+    return {**meta, "test_frames": rows[-1]["test_frames"], "floor_m": rows[-1]["floor_mean_position_m"]}
+
+
+def _write_paired_csv(path: Path, pairs: list[dict]) -> None:
+    """paired.csv: one row per pair, its per-seed lists joined by ';'."""
+    _write_csv(path, [{k: (";".join(f"{x:.6g}" for x in v) if isinstance(v, list) else v) for k, v in p.items()}
+                      for p in pairs])
 
 
 def _read_csv(path: Path) -> list[dict]:
@@ -670,7 +680,7 @@ def publish(out: Path, dest: Path, budgets: list[float], meta: dict, session: st
     rows = collect_rows(out)
     if not rows:
         raise FusionlocError(f"--publish: no finished stop under {out / 'runs'}")
-    meta = {**meta, "test_frames": rows[-1]["test_frames"], "floor_m": rows[-1]["floor_mean_position_m"]}
+    meta = _with_test(meta, rows)
     new = {"rows": rows, "summary": summarise(rows, budgets), "paired": paired(rows, budgets)}
     old = {"rows": [], "summary": [], "paired": []}
     sessions = {}
@@ -700,8 +710,7 @@ def publish(out: Path, dest: Path, budgets: list[float], meta: dict, session: st
     _write_csv(dest / "results.csv", merged["summary"])
     _write_csv(dest / "curve.csv", merged["rows"])
     if merged["paired"]:
-        _write_csv(dest / "paired.csv", [{k: (";".join(f"{x:.6g}" for x in v) if isinstance(v, list) else v)
-                                          for k, v in p.items()} for p in merged["paired"]])
+        _write_paired_csv(dest / "paired.csv", merged["paired"])
     atomic_write_text(dest / "results.md", results_md(merged["summary"], meta, merged["paired"]))
     plot_results(merged["summary"], merged["rows"], dest / "results.png")
 
