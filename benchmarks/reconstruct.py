@@ -6,14 +6,17 @@
 2. End to end: `reconstruct()` (PNG decoding in threads, fusion, meshing, PLY writing).
 3. Rendering the twin (simloc's renderer, 640x480, colour + depth) at its full size and at
    --max-triangles budgets, against the procedural `room` scene it was rendered from.
-4. `--parts load`: end to end (`reconstruct()` in a fresh child process) alone and with one
+4. `--parts colour`: CPU time a frame of carrying colour into the depth camera (unregistered rigs),
+   ColorToDepth against the per-frame rotation it replaced (rotate_per_frame), on one thread.
+5. `--parts load`: end to end (`reconstruct()` in a fresh child process) alone and with one
    CPU-bound process (a busy loop) beside it, for libgomp's default wait (spinning 300 000 times,
    the baseline), OMP_WAIT_POLICY=PASSIVE and what simloc sets when nothing is set (a short spin,
    simloc/dataset/reconstruct.py SPIN_COUNT); the settings interleave within every repeat.
 Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
 640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
 
-    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3] [--parts integrate,e2e,render,load]
+    python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3]
+        [--parts integrate,e2e,render,colour,load]
 """
 
 from __future__ import annotations
@@ -130,6 +133,73 @@ def load_part(data: str, frames: int, repeats: int, names: list[str]) -> dict:
     return {f"load {s} {'busy' if h else 'alone'}": v for (s, h), v in med.items()}
 
 
+def rotate_per_frame(to_depth, depth, color):
+    """The baseline of --parts colour: ColorToDepth as it was before 2026-12-23, rotating z K^-1 (u, v, 1)
+    into the colour camera in every frame (the same image but for float rounding)."""
+    import cv2
+    import numpy as np
+
+    rig = to_depth.rig
+    d, c = rig.depth, rig.color
+    u, v = np.meshgrid(np.arange(rig.width, dtype=np.float32) + 0.5, np.arange(rig.height, dtype=np.float32) + 0.5)
+    rx, ry = (u - d.cx) / d.fx, (v - d.cy) / d.fy
+    T = np.asarray(rig.T_color_depth, np.float64)
+    R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+    x, y = rx * depth, ry * depth
+    xc = R[0, 0] * x + R[0, 1] * y + R[0, 2] * depth + t[0]
+    yc = R[1, 0] * x + R[1, 1] * y + R[1, 2] * depth + t[1]
+    zc = R[2, 0] * x + R[2, 1] * y + R[2, 2] * depth + t[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mx = (c.fx * xc / zc + c.cx - 0.5).astype(np.float32)
+        my = (c.fy * yc / zc + c.cy - 0.5).astype(np.float32)
+    h, w = color.shape[:2]
+    inside = (depth > 0) & (zc > 1e-6) & (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5)
+    mx[~inside], my[~inside] = -10.0, -10.0
+    out = cv2.remap(color, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.where(inside, depth, 0.0).astype(np.float32), out
+
+
+def colour_part(data: str, frames: int, repeats: int) -> dict:
+    """CPU ms a frame of carrying colour into the depth camera (ColorToDepth) against the baseline
+    rotate_per_frame, on one thread, the two interleaved in every repeat; median of the repeats."""
+    import cv2
+    import numpy as np
+
+    from simloc.dataset.reconstruct import ColorToDepth, list_frames
+    from simloc.format import read_color, read_depth_png, read_rig
+
+    cv2.setNumThreads(1)
+    rig = read_rig(data)
+    if rig.registered:
+        print("colour: the rig is registered (no colour to carry); skipped")
+        return {}
+    to_depth = ColorToDepth(rig, rig.width, rig.height)
+    loaded = [(read_depth_png(r.depth_path, rig.depth_scale), read_color(r.color_path))
+              for r in list_frames(Path(data), "train", 1)[:frames]]
+    ms = {"rotate per frame (baseline)": [], "ColorToDepth": []}
+    worst = 0
+    for _ in range(repeats):
+        for name, fn in (("rotate per frame (baseline)", lambda dc: rotate_per_frame(to_depth, *dc)),
+                         ("ColorToDepth", lambda dc: to_depth(*dc))):
+            t0 = time.process_time()
+            for dc in loaded:
+                fn(dc)
+            ms[name].append(1000 * (time.process_time() - t0) / len(loaded))
+    for dc in loaded:
+        (d0, c0), (d1, c1) = rotate_per_frame(to_depth, *dc), to_depth(*dc)
+        assert np.array_equal(d0, d1), "ColorToDepth keeps another set of depth pixels than the baseline"
+        worst = max(worst, int(np.abs(c0.astype(np.int16) - c1).max()))
+    med = {k: statistics.median(v) for k, v in ms.items()}
+    base = med["rotate per frame (baseline)"]
+    print("| colour into the depth camera | CPU ms a frame | vs baseline |")
+    print("|---|---|---|")
+    for k, v in med.items():
+        print(f"| {k} | {v:.2f} | {base / v:.2f}x |")
+    print(f"(median of {repeats}, {len(loaded)} frames, one thread; the same depth pixels, colours within {worst} "
+          f"of 255)")
+    return {f"colour {k}": v for k, v in med.items()}
+
+
 def render_fps(geometry, poses, K, n: int = 30) -> float:
     from simloc.render.renderer import Renderer
 
@@ -176,11 +246,13 @@ def main() -> None:
           f"data {data}, {a.frames} frames of 640x480")
     res = {}
     parts = set(a.parts.split(","))
+    if "colour" in parts:
+        res.update(colour_part(data, a.frames, a.repeats))
     if "load" in parts:
         res.update(load_part(data, a.frames, a.repeats, [LOAD_KEYS[k] for k in a.load_settings.split(",")]))
-        if parts == {"load"}:
-            print(json.dumps({k: round(v, 2) for k, v in res.items()}))
-            return
+    if parts <= {"load", "colour"}:
+        print(json.dumps({k: round(v, 2) for k, v in res.items()}))
+        return
     for policy in ("ACTIVE", "PASSIVE") if "integrate" in parts else ():
         res[f"integrate_{policy}"] = statistics.median(integrate_fps(data, a.frames, policy) for _ in range(a.repeats))
     if "integrate" in parts:
