@@ -50,11 +50,11 @@ from simloc.format import (
 )
 from simloc.render.job import RenderConfig, render_dataset
 from simloc.scene.meshes import twin_json_path
-from simloc.sensors.fit import Frame, fit_kinect_v1, measure, profile_params
+from simloc.sensors.fit import Frame, accumulate, fit_kinect_v1, measure, profile_params
 from simloc.sensors.hole_map import HoleMap
 from simloc.sensors.kinect_v1 import KinectV1Params
 from simloc.sensors.profile import write_profile
-from simloc.sensors.residual import DEPTH_BINS, valid_region
+from simloc.sensors.residual import DEPTH_BINS, goal_intervals, valid_region
 
 BLOCK = 50  # source frames per twin block with --split all (about 1.7 s of a 30 Hz walk)
 FIT_BLOCK = 20  # measured frames alternate between fit and held out in blocks of this many source frames
@@ -417,14 +417,19 @@ def evaluate(frames: list[Frame], params: KinectV1Params, seed: int) -> dict:
     """Real, default model and calibrated model on `frames` (held out from the fit), side by side;
     the models' hole IoU against the real holes and against another draw of themselves."""
     real_holes = [f.depth for f in frames]
-    real, _ = measure(frames, None, seed)
-    out = {"real": real, "depth_bins_m": [list(b) for b in DEPTH_BINS]}
+    real_acc, _ = accumulate(frames, None, seed)
+    out = {"real": real_acc.summary(), "depth_bins_m": [list(b) for b in DEPTH_BINS]}
+    intervals = {}
     for name, p in (("default", KinectV1Params()), ("calibrated", params)):
-        s, depths = measure(frames, p, seed, against=real_holes)
+        acc, depths = accumulate(frames, p, seed, against=real_holes)
+        s = acc.summary()
         s2, _ = measure(frames, p, seed, variogram=False, draw=1, against=depths)
         s["hole_iou_model_vs_model"] = s2["hole_iou"]
         out[name] = s
+        intervals[name] = goal_intervals(real_acc, acc, seed)
     out["goals"] = goals(out)
+    for name, iv in intervals.items():
+        out["goals"][name]["intervals"] = iv
     return out
 
 

@@ -77,6 +77,24 @@ def table_markdown(rep: dict) -> str:
     L.append("| hole-mask IoU >= 0.45 | "
              + " | ".join(("yes" if g[n]["hole_iou_ok"] else "no") + f" ({_f(g[n]['hole_iou'], 3)})"
                           for n in ("default", "calibrated")) + " |")
+    iv = {n: g[n].get("intervals") for n in ("default", "calibrated")}
+    if all(iv.values()):
+        L += ["", f"95 % intervals over the {iv['calibrated']['frames']} held-out frames, resampled with replacement "
+                  f"({iv['calibrated']['resamples']} resamples):", "",
+              "| measure | frames with pixels there | default | calibrated |", "|---|---|---|---|"]
+
+        def cell(name, key, i=None, nd=2):
+            v = g[name][key] if i is None else g[name][key][i]
+            lo, hi = iv[name][key] if i is None else iv[name][key][i]
+            return f"{_f(v, nd)} ({_f(lo, nd)}-{_f(hi, nd)})"
+
+        for i, (lo, hi) in enumerate(DEPTH_BINS):
+            L.append(f"| sd ratio {lo:g}-{hi:g} m | {iv['calibrated']['frames_in_bin'][i]} | "
+                     + " | ".join(cell(n, "sd_ratio", i) for n in ("default", "calibrated")) + " |")
+        L.append(f"| hole rate difference (points) | {iv['calibrated']['frames']} | "
+                 + " | ".join(cell(n, "hole_rate_diff_points", nd=1) for n in ("default", "calibrated")) + " |")
+        L.append(f"| hole-mask IoU | {iv['calibrated']['frames']} | "
+                 + " | ".join(cell(n, "hole_iou", nd=3) for n in ("default", "calibrated")) + " |")
     if "control" in rep:
         ct = rep["control"]
         L += ["", f"Synthetic control ({ct['frames']} frames: the default model rendered from the twin, a second "

@@ -14,9 +14,14 @@ its evaluation frames apart):
 3. the appearance hole term (`hole_features`, `hole_coef`, `hole_noise`; simloc.sensors.hole_model)
    when the frames carry the reference's colour: a probit model of the real holes on the pixels the
    geometric mechanisms leave, then the blob field's noise (from APPEARANCE_NOISE) and the intercept
-   that give the largest hole-mask IoU at the real hole rate; tried with the geometric edge holes,
-   shadows and grazing cut handed to the term in turn (APPEARANCE_BASES), the best IoU kept;
-4. `dropout_rate` per depth bin, so that the hole rate of every bin matches the real one;
+   that give the largest hole-mask IoU at a hole rate from the real one to APPEARANCE_RATE_SLACK
+   above it (a pixel whose chance of being a real hole is p raises the IoU as a hole when p exceeds
+   IoU / (1 + IoU), about 0.3 here, not 0.5: the overlap is best with slightly more holes than the
+   real rate); tried with the geometric edge holes, shadows and grazing cut handed to the term in
+   turn (APPEARANCE_BASES), the best IoU kept;
+4. `dropout_rate` per depth bin, so that the hole rate of every bin matches the real one; kept
+   when the other holes fall short of the real rate overall, or when it raises the IoU on the
+   frames (dropout holes are random and overlap the real ones only by chance);
 5. `noise_gain` per depth bin, so that the residual's robust sd of every bin matches the real one
    (the variance is taken as linear in the gain squared and corrected twice).
 
@@ -60,6 +65,8 @@ HOLE_SEARCH = {
 }
 DISTORTION_SHARE = 0.7
 APPEARANCE_NOISE = (1.0, 0.7, 0.5, 0.35, 0.25, 0.15, 0.0)  # blob-field sd against the probit index, searched
+APPEARANCE_RATE_SLACK = 0.01  # hole-rate share above the real one the appearance intercept may add for IoU
+APPEARANCE_SHIFTS = 6  # intercepts tried between the real hole rate and that plus the slack
 APPEARANCE_PIXELS = 400_000  # pixels sampled (evenly over the fit frames) for the probit fit
 APPEARANCE_BASES = ((), ("edges",), ("edges", "shadows"), ("edges", "shadows", "grazing"))  # handed to the term
 FITTED = ("noise_gain_depths", "noise_gain", "distortion_sd", "distortion_length_px", "dropout_depths",
@@ -105,6 +112,13 @@ def measure(frames: list[Frame], params: KinectV1Params | None, seed: int, vario
             draw: int = 0, against: list[np.ndarray] | None = None) -> tuple[dict, list[np.ndarray]]:
     """Statistics of the model (params) or of the frames' own depth (params None) on `frames`;
     hole IoU against `against` (one depth map per frame) when given. Returns (summary, depths)."""
+    acc, depths = accumulate(frames, params, seed, variogram, draw, against)
+    return acc.summary(), depths
+
+
+def accumulate(frames: list[Frame], params: KinectV1Params | None, seed: int, variogram: bool = True,
+               draw: int = 0, against: list[np.ndarray] | None = None) -> tuple[Accumulator, list[np.ndarray]]:
+    """What `measure` summarises: the Accumulator of the frames (per-frame residuals and holes), and the depths."""
     acc, depths = Accumulator(), []
     for i, f in enumerate(frames):
         d = f.depth if params is None else simulate_mm(f, params, seed, draw)
@@ -112,7 +126,7 @@ def measure(frames: list[Frame], params: KinectV1Params | None, seed: int, vario
         acc.add(d, f.ref, f.m(), holes_other=other, variogram=variogram,
                 dither=np.random.default_rng([seed, f.key, 99]))
         depths.append(d)
-    return acc.summary(), depths
+    return acc, depths
 
 
 def _fit_distortion(real: dict, model: dict, quiet: dict, min_length: float = 12.0) -> tuple[float, float, float]:
@@ -209,8 +223,15 @@ def fit_kinect_v1(frames: list[Frame], seed: int = 0, base: KinectV1Params | Non
         ok = np.isfinite(r_real) & np.isfinite(r_sim)
         add = np.where(ok, (r_real - r_sim) / np.maximum(1.0 - r_sim, 1e-6), 0.0)
         rates = np.clip(rates + add * (1.0 - rates), 0.0, 0.9)
-    p = replace(p, dropout_depths=BIN_CENTRES, dropout_rate=tuple(round(float(x), 4) for x in rates))
-    log("fit: dropout " + ", ".join(f"{z:g} m {100 * r:.1f} %" for z, r in zip(BIN_CENTRES, rates)))
+    with_dropout = replace(p, dropout_depths=BIN_CENTRES, dropout_rate=tuple(round(float(x), 4) for x in rates))
+    keep, dropout_choice = keep_dropout(frames, p, with_dropout, seed, real["hole_rate"])
+    if keep:
+        p = with_dropout
+        log("fit: dropout " + ", ".join(f"{z:g} m {100 * r:.1f} %" for z, r in zip(BIN_CENTRES, rates)))
+    else:
+        log(f"fit: no dropout (hole rate {100 * dropout_choice['rate_without']:.1f} % without it, real "
+            f"{100 * real['hole_rate']:.1f} %; IoU {dropout_choice['iou_without']:.3f} without it, "
+            f"{dropout_choice['iou_with']:.3f} with the per-bin fill)")
 
     # noise gain per bin: the variance is taken as V0 + g^2 N (V0: quantisation and distortion,
     # measured at gain 0; N from gain 1), solved for the real variance, then corrected twice
@@ -234,7 +255,23 @@ def fit_kinect_v1(frames: list[Frame], seed: int = 0, base: KinectV1Params | Non
     p = replace(p, noise_gain_depths=BIN_CENTRES, noise_gain=tuple(round(float(x), 4) for x in g))
     log("fit: noise gain " + ", ".join(f"{z:g} m x{x:.2f}" for z, x in zip(BIN_CENTRES, g)))
     return p, {"real_fit_frames": real, "noise_variance_factor": a, "hole_score": best,
-               "distortion_sd_variogram": sd, "distortion_sd_cap": cap, "appearance": notes_app}
+               "distortion_sd_variogram": sd, "distortion_sd_cap": cap, "appearance": notes_app,
+               "dropout": dropout_choice}
+
+
+def keep_dropout(frames: list[Frame], without: KinectV1Params, with_dropout: KinectV1Params, seed: int,
+                 real_rate: float) -> tuple[bool, dict]:
+    """Whether the per-bin dropout fill is kept (step 4): when the other holes fall short of the real
+    hole rate `real_rate` on `frames`, or when the fill raises the hole-mask IoU there. Dropout holes
+    fall at random, so they overlap the real ones only by chance: where the other holes already
+    reach the real rate (the appearance intercept may add APPEARANCE_RATE_SLACK for overlap), the
+    fill trades overlap for a per-bin rate. Returns (keep, the measurements it was decided on)."""
+    real_holes = [f.depth for f in frames]
+    on = measure(frames, with_dropout, seed, variogram=False, against=real_holes)[0]
+    off = measure(frames, without, seed, variogram=False, against=real_holes)[0]
+    keep = off["hole_rate"] < real_rate or on["hole_iou"] > off["hole_iou"]
+    return bool(keep), {"iou_with": on["hole_iou"], "iou_without": off["hole_iou"], "rate_with": on["hole_rate"],
+                        "rate_without": off["hole_rate"], "real_rate": real_rate, "kept": bool(keep)}
 
 
 def _frame_features(f: Frame, names: tuple[str, ...], p: KinectV1Params) -> np.ndarray:
@@ -299,18 +336,23 @@ def _fit_appearance_on(frames, p: KinectV1Params, seed: int, names, real, feats,
     def rate(ms) -> float:
         return sum(int(m.sum()) for m in ms) / n_cov
 
-    trials = []
-    for noise in APPEARANCE_NOISE:
-        lo, hi = -6.0, 6.0  # the shift of the intercept that meets the real hole rate (bisection)
+    def shift_for(noise: float, wanted: float) -> tuple[float, float]:
+        lo, hi = -6.0, 6.0  # the intercept's shift where the hole rate passes `wanted` (bisection)
         for _ in range(25):
             mid = 0.5 * (lo + hi)
-            if rate(masks(noise, mid)) > target:
+            if rate(masks(noise, mid)) > wanted:
                 hi = mid
             else:
                 lo = mid
-        shift = 0.5 * (lo + hi)
-        ms = masks(noise, shift)
-        trials.append((float(np.nanmean([_iou(m, r) for m, r in zip(ms, real)])), noise, shift, rate(ms)))
+        return lo, hi  # rate(lo) <= wanted < rate(hi)
+
+    trials = []
+    for noise in APPEARANCE_NOISE:
+        s0 = 0.5 * sum(shift_for(noise, target))
+        s1 = shift_for(noise, target + APPEARANCE_RATE_SLACK)[0] if APPEARANCE_RATE_SLACK > 0 else s0
+        for shift in np.unique(np.linspace(s0, s1, APPEARANCE_SHIFTS)):
+            ms = masks(noise, float(shift))
+            trials.append((float(np.nanmean([_iou(m, r) for m, r in zip(ms, real)])), noise, float(shift), rate(ms)))
     iou, noise, shift, got = max(trials, key=lambda t: t[0])
     fitted = coef.copy()
     fitted[0] += shift

@@ -180,6 +180,7 @@ class Accumulator:
         self.gammas, self.gamma_bins = [], []
         self.values = []
         self.iou = []
+        self.frame_holes = []  # (holes, covered pixels) of each frame
 
     def _count(self, key, holes: np.ndarray, mask: np.ndarray) -> None:
         c = self.counts.setdefault(key, [0, 0])
@@ -202,6 +203,7 @@ class Accumulator:
         for i in range(len(ANGLE_BINS)):
             self._count(("angle", i), holes, m.angle_bin == i)
         self._count("all", holes, m.covered)
+        self.frame_holes.append((int(holes.sum()), int(m.covered.sum())))
         self._count("edge", holes, m.edge)
         self._count("off_edge", holes, m.covered & ~m.edge)
         self._count("shadow", holes, m.shadow)
@@ -249,3 +251,44 @@ class Accumulator:
         out["quantisation_step_mm"] = {f"{z:g}": 1e3 * quantisation_step(vals, z) for z in STEP_DEPTHS}
         out["hole_iou"] = float(np.nanmean(self.iou)) if self.iou else float("nan")
         return out
+
+
+BOOTSTRAP = 400  # resamples of the frames for the goals' intervals
+BOOTSTRAP_STRIDE = 8  # every 8th residual of a frame and bin enters a resample's spread (correlated anyway)
+
+
+def goal_intervals(real: Accumulator, model: Accumulator, seed: int, n: int = BOOTSTRAP) -> dict:
+    """95 % intervals of the calibration goals' measures over the frames, resampled with replacement
+    (the same frames for `real` and `model`, which measured the same frames in the same order): the
+    robust-sd ratio model / real per depth bin, the hole-rate difference in points and the mean
+    hole-mask IoU of `model` (NaN where it was measured without one). Also the number of frames
+    with residuals in each bin: a bin seen in a few frames has a wide interval."""
+    k = len(real.frame_holes)
+    if k != len(model.frame_holes) or k == 0:
+        raise ValueError(f"the two accumulators hold {k} and {len(model.frame_holes)} frames; need the same frames")
+    rng = np.random.default_rng([seed, 8101])
+    draws = rng.integers(0, k, size=(n, k))
+    out = {"resamples": n, "frames": k, "sd_ratio": [], "frames_in_bin": []}
+    for i in range(len(DEPTH_BINS)):
+        a = [x[::BOOTSTRAP_STRIDE] for x in real.res[i]]
+        b = [x[::BOOTSTRAP_STRIDE] for x in model.res[i]]
+        out["frames_in_bin"].append(int(sum(x.size > 0 for x in real.res[i])))
+        ratios = []
+        for idx in draws:
+            ra = robust_sd(np.concatenate([a[j] for j in idx]))
+            rb = robust_sd(np.concatenate([b[j] for j in idx]))
+            ratios.append(rb / ra if ra > 0 else np.nan)
+        out["sd_ratio"].append(_interval(ratios))
+    hr, hm = np.asarray(real.frame_holes, float), np.asarray(model.frame_holes, float)
+    diff = [100 * (hm[idx, 0].sum() / max(hm[idx, 1].sum(), 1) - hr[idx, 0].sum() / max(hr[idx, 1].sum(), 1))
+            for idx in draws]
+    out["hole_rate_diff_points"] = _interval(diff)
+    iou = np.asarray(model.iou, float) if len(model.iou) == k else np.full(k, np.nan)
+    out["hole_iou"] = _interval([np.nanmean(iou[idx]) if np.isfinite(iou[idx]).any() else np.nan for idx in draws])
+    return out
+
+
+def _interval(values) -> list[float]:
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return [float(x) for x in np.percentile(v, [2.5, 97.5])] if v.size else [float("nan")] * 2

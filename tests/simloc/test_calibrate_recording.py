@@ -5,12 +5,22 @@ recording (slow) and on the real one (opt-in, SIMLOC_REALDATA)."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from simloc.commands.cli import main
-from simloc.sensors.fit import BIN_CENTRES, Frame, _fit_distortion, fit_kinect_v1, measure, simulate_mm
+from simloc.sensors.fit import (
+    BIN_CENTRES,
+    Frame,
+    _fit_distortion,
+    accumulate,
+    fit_kinect_v1,
+    keep_dropout,
+    measure,
+    simulate_mm,
+)
 from simloc.sensors.kinect_v1 import KinectV1Params, with_effects_off
 from simloc.sensors.profile import read_profile
 from simloc.sensors.residual import (
@@ -18,6 +28,7 @@ from simloc.sensors.residual import (
     Accumulator,
     fit_variogram,
     frame_masks,
+    goal_intervals,
     robust_sd,
     semivariogram,
     shadow_sides,
@@ -81,6 +92,49 @@ def _frames(truth: KinectV1Params, n: int = 3) -> list[Frame]:
         f = Frame(ref, ref, K_KINECT, key=k)
         frames.append(Frame(ref, simulate_mm(f, truth, seed=5, draw=7), K_KINECT, key=k))
     return frames
+
+
+def test_goal_intervals_resample_frames_and_cover_what_the_frames_say():
+    """The frame bootstrap of the goals: a sensor measured against itself has ratio 1 and no rate
+    difference in every resample; a noisier one a ratio interval above 1 that holds its pooled
+    ratio; frames measured by two accumulators must be the same frames."""
+    truth = KinectV1Params(noise_gain_depths=BIN_CENTRES, noise_gain=(1.0,) * 6)
+    noisier = replace(truth, noise_gain=(1.6,) * 6)
+    frames = _frames(truth, n=3)
+    real, _ = accumulate(frames, None, seed=0, variogram=False)
+    same = goal_intervals(real, real, seed=0, n=50)
+    assert same["frames"] == len(frames) and same["hole_rate_diff_points"] == [0.0, 0.0]
+    for lo_hi, k in zip(same["sd_ratio"], same["frames_in_bin"]):
+        assert k == 0 or lo_hi == [1.0, 1.0], (lo_hi, k)
+    model, depths = accumulate(frames, noisier, seed=0, variogram=False, against=[f.depth for f in frames])
+    iv = goal_intervals(real, model, seed=0, n=200)
+    pooled = model.summary()["sd_mm"]
+    ref = real.summary()["sd_mm"]
+    bins = [i for i, k in enumerate(iv["frames_in_bin"]) if k >= 3]
+    assert bins
+    for i in bins:
+        lo, hi = iv["sd_ratio"][i]
+        assert 1.0 < lo <= pooled[i] / ref[i] <= hi, (i, lo, pooled[i] / ref[i], hi)
+    lo, hi = iv["hole_iou"]
+    assert 0.0 < lo <= model.summary()["hole_iou"] <= hi <= 1.0
+    with pytest.raises(ValueError, match="same frames"):
+        goal_intervals(real, accumulate(frames[:2], truth, seed=0, variogram=False)[0], seed=0)
+
+
+def test_dropout_fills_a_shortfall_and_is_left_out_where_it_only_costs_overlap():
+    """The per-bin dropout fill is kept where the other holes fall short of the real hole rate, and
+    left out where they already make the real holes (its random holes then only lower the IoU)."""
+    geometric = KinectV1Params()
+    fill = replace(geometric, dropout_depths=BIN_CENTRES, dropout_rate=(0.04,) * 6)
+    for truth, kept in ((fill, True), (geometric, False)):
+        frames = _frames(truth, n=1)
+        real, _ = measure(frames, None, seed=0, variogram=False)
+        keep, why = keep_dropout(frames, geometric, fill, seed=0, real_rate=real["hole_rate"])
+        assert keep is kept, why
+        if kept:
+            assert why["rate_without"] < why["real_rate"] - 0.02, why
+        else:
+            assert why["rate_without"] >= why["real_rate"] and why["iou_with"] < why["iou_without"] - 0.05, why
 
 
 @pytest.mark.slow

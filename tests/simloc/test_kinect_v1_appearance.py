@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.special import ndtr, ndtri
 
+import simloc.sensors.fit as fit
 from simloc.commands.cli import main
 from simloc.errors import ParameterError
 from simloc.format import CameraRig, PinholeIntrinsics, write_camera_json
@@ -102,11 +103,18 @@ def test_probit_fit_recovers_planted_coefficients():
     assert np.allclose(got, b, atol=0.03), got
 
 
-def _colour_frames(truth: KinectV1Params, n: int, first_seed: int) -> list[Frame]:
+def ramp_rgb(seed: int, h: int = 480, w: int = 640) -> np.ndarray:
+    """Grey rising smoothly along a diagonal (every level of 0-255 on a thin band), shifted by seed."""
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    grey = ((u + v + 97 * seed) % (w + h) * (255 / (w + h))).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def _colour_frames(truth: KinectV1Params, n: int, first_seed: int, colour=patches_rgb) -> list[Frame]:
     frames = []
     for k in range(n):
         ref = (room_view() * np.float32(0.6 + 0.1 * k)).astype(np.float32)
-        rgb = patches_rgb(first_seed + k)
+        rgb = colour(first_seed + k)
         f = Frame(ref, ref, K_KINECT, key=first_seed + k, rgb=rgb)
         frames.append(Frame(ref, simulate_mm(f, truth, seed=5, draw=7), K_KINECT, key=first_seed + k, rgb=rgb))
     return frames
@@ -135,6 +143,40 @@ def test_fit_recovers_a_planted_dependence_on_colour():
         return float(np.mean(out))
 
     assert iou(fitted) > iou(blind) + 0.05
+
+
+def _hole_iou_and_rate(frames: list[Frame], params: KinectV1Params) -> tuple[float, float]:
+    ious, holes = [], 0
+    for f in frames:
+        a, b = simulate_mm(f, params, seed=3) == 0, f.depth == 0
+        ious.append((a & b).sum() / (a | b).sum())
+        holes += int(a.sum())
+    return float(np.mean(ious)), holes / sum(f.depth.size for f in frames)
+
+
+def test_the_intercept_may_add_a_little_hole_rate_for_overlap_and_no_more(monkeypatch):
+    """The fit's intercept takes the largest hole-mask IoU on the fit frames at a hole rate from the
+    real one up to APPEARANCE_RATE_SLACK above it (holes that are only likely overlap best with a
+    few more holes than the real rate). Real holes P = Phi(-3 + 4 dark), dark rising smoothly over
+    each view so that the rate moves smoothly with the intercept: the slack's fit overlaps the fit
+    frames at least as well as the exact rate's, stays within the slack of the real rate, and on
+    other frames overlaps as well as the exact rate's at no more than the slack above it."""
+    truth = KinectV1Params(hole_features=("dark",), hole_coef=(-3.0, 4.0), hole_noise=1.0)
+    frames, held = _colour_frames(truth, 3, 0, ramp_rgb), _colour_frames(truth, 2, 10, ramp_rgb)
+    quiet = dict(names=("dark",), log=lambda *_: None)
+    slack, notes = fit_appearance(frames, KinectV1Params(), seed=0, **quiet)
+    allowed = fit.APPEARANCE_RATE_SLACK
+    assert allowed > 0
+    monkeypatch.setattr(fit, "APPEARANCE_RATE_SLACK", 0.0)
+    exact, notes0 = fit_appearance(frames, KinectV1Params(), seed=0, **quiet)
+    target = notes["real_hole_rate_fit_frames"]
+    assert notes0["hole_rate_fit_frames"] == pytest.approx(target, abs=0.005)
+    assert target - 0.005 <= notes["hole_rate_fit_frames"] <= target + allowed
+    assert notes["iou_fit_frames"] >= notes0["iou_fit_frames"]
+    assert max(t[0] for t in notes["trials"]) == notes["iou_fit_frames"]
+    (iou_slack, rate_slack), (iou_exact, rate_exact) = _hole_iou_and_rate(held, slack), _hole_iou_and_rate(held, exact)
+    assert iou_slack > iou_exact - 0.005, (iou_slack, iou_exact)
+    assert rate_slack - rate_exact < allowed + 0.005, (rate_slack, rate_exact)
 
 
 def test_bad_appearance_values_are_refused():
