@@ -79,14 +79,14 @@ def table_markdown(rep: dict) -> str:
                           for n in ("default", "calibrated")) + " |")
     iv = {n: g[n].get("intervals") for n in ("default", "calibrated")}
     if all(iv.values()):
-        L += ["", f"95 % intervals over the {iv['calibrated']['frames']} held-out frames, resampled with replacement "
-                  f"({iv['calibrated']['resamples']} resamples):", "",
+        L += ["", f"Each goal's measure with its 95 % interval [low, high] over the {iv['calibrated']['frames']} "
+                  f"held-out frames, resampled with replacement ({iv['calibrated']['resamples']} resamples):", "",
               "| measure | frames with pixels there | default | calibrated |", "|---|---|---|---|"]
 
         def cell(name, key, i=None, nd=2):
             v = g[name][key] if i is None else g[name][key][i]
             lo, hi = iv[name][key] if i is None else iv[name][key][i]
-            return f"{_f(v, nd)} ({_f(lo, nd)}-{_f(hi, nd)})"
+            return f"{_f(v, nd)} [{_f(lo, nd)}, {_f(hi, nd)}]"
 
         for i, (lo, hi) in enumerate(DEPTH_BINS):
             L.append(f"| sd ratio {lo:g}-{hi:g} m | {iv['calibrated']['frames_in_bin'][i]} | "
