@@ -22,6 +22,20 @@ SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences"
          "--width", 96, "--height", 72, "--no-progress"]
 
 
+@pytest.fixture(scope="module")
+def small_ref(tmp_path_factory) -> Path:
+    """SMALL rendered once with one worker: the reference the byte-identity tests compare with, and
+    a finished render for the tests that resume or replace one (they work on a copy)."""
+    out = tmp_path_factory.mktemp("small") / "ref"
+    run_cli("render", *SMALL, "--out", out, "--workers", 1)
+    return out
+
+
+def _copy_of(ref: Path, dst: Path) -> Path:
+    shutil.copytree(ref, dst)
+    return dst
+
+
 def file_bytes(root: Path) -> dict:
     """Every file under root except manifest.json (its timestamp differs between runs)."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
@@ -105,22 +119,20 @@ def test_layout_is_7scenes(small_dataset):
         np.testing.assert_array_equal(depth[both], ideal[both])
 
 
-def test_same_seed_same_bytes_whatever_workers(tmp_path):
-    run_cli("render", *SMALL, "--out", tmp_path / "a", "--workers", 1)
+def test_same_seed_same_bytes_whatever_workers(small_ref, tmp_path):
     run_cli("render", *SMALL, "--out", tmp_path / "b", "--workers", 2)
-    a, b = file_bytes(tmp_path / "a"), file_bytes(tmp_path / "b")
+    a, b = file_bytes(small_ref), file_bytes(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) > 100
     # the default sensor is kinect_v1: its noise is part of what must be reproducible
-    assert json.loads((tmp_path / "a" / "manifest.json").read_text())["sensor"]["name"] == "kinect_v1"
+    assert json.loads((small_ref / "manifest.json").read_text())["sensor"]["name"] == "kinect_v1"
     assert all(a[k] == b[k] for k in a)
     run_cli("render", *SMALL, "--out", tmp_path / "c", "--workers", 1, "--seed", 1)
     c = file_bytes(tmp_path / "c")
     assert c["seq-01/frame-000005.pose.txt"] != a["seq-01/frame-000005.pose.txt"]
 
 
-def test_resume_after_kill_at_random_frame_gives_identical_bytes(tmp_path):
-    ref = tmp_path / "ref"
-    run_cli("render", *SMALL, "--out", ref, "--workers", 1)
+def test_resume_after_kill_at_random_frame_gives_identical_bytes(small_ref, tmp_path):
+    ref = small_ref
     out = tmp_path / "killed"
     rng = np.random.default_rng(int(time.time()))
     kill_at = int(rng.integers(3, 40))
@@ -140,9 +152,8 @@ def test_resume_after_kill_at_random_frame_gives_identical_bytes(tmp_path):
     assert not list(out.rglob("*.tmp"))
 
 
-def test_shards_merge_by_copying_folders(tmp_path):
-    full = tmp_path / "full"
-    run_cli("render", *SMALL, "--out", full, "--workers", 1)
+def test_shards_merge_by_copying_folders(small_ref, tmp_path):
+    full = small_ref
     merged = tmp_path / "merged"
     for i in (1, 2):
         part = tmp_path / f"part{i}"
@@ -151,9 +162,8 @@ def test_shards_merge_by_copying_folders(tmp_path):
     assert byte_differences(merged, full) == []
 
 
-def test_resume_refuses_different_settings(tmp_path):
-    out = tmp_path / "d"
-    run_cli("render", *SMALL, "--out", out, "--workers", 1)
+def test_resume_refuses_different_settings(small_ref, tmp_path):
+    out = _copy_of(small_ref, tmp_path / "d")
     p = run_cli("render", *SMALL, "--out", out, "--resume", "--seed", 5, check=False)
     assert p.returncode == 2 and "different settings" in p.stderr and "seed" in p.stderr
 
@@ -191,9 +201,8 @@ def test_existing_output_needs_resume_or_force(tmp_path):
     assert (out / "seq-05" / "frame-000000.pose.txt").is_file() and (out / "notes.txt").is_file()
 
 
-def test_force_removes_only_what_the_manifest_lists(tmp_path):
-    out = tmp_path / "d"
-    run_cli("render", *SMALL, "--out", out, "--workers", 1)
+def test_force_removes_only_what_the_manifest_lists(small_ref, tmp_path):
+    out = _copy_of(small_ref, tmp_path / "d")
     (out / "notes.txt").write_text("mine")
     (out / "seq-01" / "mydata.txt").write_text("mine too")
     (out / "seq-09").mkdir()
