@@ -191,7 +191,8 @@ class ColorToDepth:
         self.rig, self.width, self.height = rig, width, height
         if not rig.registered:
             # X_color = z (R r) + t with r = K_d^-1 (u + .5, v + .5, 1): R r is fixed per pixel, so a
-            # frame costs one multiply-add per coordinate (1.5x faster than rotating z r per frame)
+            # frame costs one multiply-add per coordinate (about 2x faster than rotating z r per frame:
+            # benchmarks/reconstruct.py --parts colour)
             u, v = np.meshgrid(np.arange(width, dtype=np.float64) + 0.5, np.arange(height, dtype=np.float64) + 0.5)
             rx = (u - rig.depth.cx) / rig.depth.fx
             ry = (v - rig.depth.cy) / rig.depth.fy
@@ -206,14 +207,14 @@ class ColorToDepth:
             return depth, color
         (ax, ay, az), t, c = self.ray, self.t, self.rig.color
         zc = az * depth + t[2]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore"):  # zc = 0 (no depth, t_z = 0): inf and nan, left out below
             inv = np.float32(1.0) / zc
-        mx = (ax * depth + t[0]) * inv  # cv2.remap: pixel centres at integers
-        mx *= np.float32(c.fx)
-        mx += np.float32(c.cx - 0.5)
-        my = (ay * depth + t[1]) * inv
-        my *= np.float32(c.fy)
-        my += np.float32(c.cy - 0.5)
+            mx = (ax * depth + t[0]) * inv  # cv2.remap: pixel centres at integers
+            mx *= np.float32(c.fx)
+            mx += np.float32(c.cx - 0.5)
+            my = (ay * depth + t[1]) * inv
+            my *= np.float32(c.fy)
+            my += np.float32(c.cy - 0.5)
         h, w = color.shape[:2]
         outside = ~((depth > 0) & (zc > 1e-6) & (mx >= -0.5) & (mx <= w - 0.5) & (my >= -0.5) & (my <= h - 0.5))
         mx[outside], my[outside] = -10.0, -10.0

@@ -215,6 +215,24 @@ def test_colour_to_depth_is_identity_for_a_registered_rig():
     assert d2 is d and c2 is c
 
 
+def test_colour_to_depth_leaves_pixels_without_depth_out_quietly_when_the_cameras_share_a_depth_plane():
+    """T_color_depth with no z translation puts a pixel without depth at colour-camera depth 0: it
+    is left out (depth 0) without a numpy warning; pixels with depth that the colour camera sees keep it."""
+    import warnings
+
+    T = np.eye(4)
+    T[0, 3] = 0.025
+    rig = CameraRig(width=64, height=48, T_color_depth=T.tolist(), registered=False)
+    d = np.full((48, 64), 1.5, np.float32)
+    d[:10] = 0.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d2, _ = ColorToDepth(rig, 64, 48)(d, np.zeros((48, 64, 3), np.uint8))
+    assert np.all(d2[:10] == 0.0)
+    kept = d2[10:] > 0
+    assert kept.mean() > 0.5 and np.all(d2[10:][kept] == 1.5)  # depth kept as it was where the colour sees it
+
+
 def test_real_7scenes_layout_and_quirks(tmp_path):
     """CRLF split files, tab-separated poses with 3-digit exponents, depth invalid as 0 and 65535, no
     camera.json (the real rig: depth f = 585, colour f = 525, T_color_depth with rotation)."""
