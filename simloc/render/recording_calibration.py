@@ -419,16 +419,15 @@ def evaluate(frames: list[Frame], params: KinectV1Params, seed: int) -> dict:
     real_holes = [f.depth for f in frames]
     real_acc, _ = accumulate(frames, None, seed)
     out = {"real": real_acc.summary(), "depth_bins_m": [list(b) for b in DEPTH_BINS]}
-    intervals = {}
+    accs = {}
     for name, p in (("default", KinectV1Params()), ("calibrated", params)):
-        acc, depths = accumulate(frames, p, seed, against=real_holes)
-        s = acc.summary()
+        accs[name], depths = accumulate(frames, p, seed, against=real_holes)
+        s = accs[name].summary()
         s2, _ = measure(frames, p, seed, variogram=False, draw=1, against=depths)
         s["hole_iou_model_vs_model"] = s2["hole_iou"]
         out[name] = s
-        intervals[name] = goal_intervals(real_acc, acc, seed)
     out["goals"] = goals(out)
-    for name, iv in intervals.items():
+    for name, iv in goal_intervals(real_acc, accs, seed).items():
         out["goals"][name]["intervals"] = iv
     return out
 

@@ -182,10 +182,13 @@ class Accumulator:
         self.iou = []
         self.frame_holes = []  # (holes, covered pixels) of each frame
 
-    def _count(self, key, holes: np.ndarray, mask: np.ndarray) -> None:
+    def _count(self, key, holes: np.ndarray, mask: np.ndarray) -> tuple[int, int]:
+        """Adds this frame's (holes, pixels) in `mask` to `key`'s totals and returns them."""
+        h, n = int((holes & mask).sum()), int(mask.sum())
         c = self.counts.setdefault(key, [0, 0])
-        c[0] += int((holes & mask).sum())
-        c[1] += int(mask.sum())
+        c[0] += h
+        c[1] += n
+        return h, n
 
     def add(self, depth: np.ndarray, ref: np.ndarray, m: FrameMasks, holes_other: np.ndarray | None = None,
             variogram: bool = True, dither: np.random.Generator | None = None) -> None:
@@ -202,8 +205,7 @@ class Accumulator:
             self._count(("depth", i), holes, m.depth_bin == i)
         for i in range(len(ANGLE_BINS)):
             self._count(("angle", i), holes, m.angle_bin == i)
-        self._count("all", holes, m.covered)
-        self.frame_holes.append((int(holes.sum()), int(m.covered.sum())))
+        self.frame_holes.append(self._count("all", holes, m.covered))
         self._count("edge", holes, m.edge)
         self._count("off_edge", holes, m.covered & ~m.edge)
         self._count("shadow", holes, m.shadow)
@@ -257,34 +259,46 @@ BOOTSTRAP = 400  # resamples of the frames for the goals' intervals
 BOOTSTRAP_STRIDE = 8  # every 8th residual of a frame and bin enters a resample's spread (correlated anyway)
 
 
-def goal_intervals(real: Accumulator, model: Accumulator, seed: int, n: int = BOOTSTRAP) -> dict:
+def goal_intervals(real: Accumulator, models: dict[str, Accumulator], seed: int, n: int = BOOTSTRAP) -> dict:
     """95 % intervals of the calibration goals' measures over the frames, resampled with replacement
-    (the same frames for `real` and `model`, which measured the same frames in the same order): the
-    robust-sd ratio model / real per depth bin, the hole-rate difference in points and the mean
-    hole-mask IoU of `model` (NaN where it was measured without one). Also the number of frames
-    with residuals in each bin: a bin seen in a few frames has a wide interval."""
+    (the same resamples for `real` and every model, which measured the same frames in the same
+    order): per model, the robust-sd ratio model / real per depth bin, the hole-rate difference in
+    points and the mean hole-mask IoU (NaN where it was measured without one), and the number of
+    frames with residuals in each bin: a bin seen in a few frames has a wide interval."""
     k = len(real.frame_holes)
-    if k != len(model.frame_holes) or k == 0:
-        raise ValueError(f"the two accumulators hold {k} and {len(model.frame_holes)} frames; need the same frames")
-    rng = np.random.default_rng([seed, 8101])
-    draws = rng.integers(0, k, size=(n, k))
-    out = {"resamples": n, "frames": k, "sd_ratio": [], "frames_in_bin": []}
+    for name, acc in models.items():
+        if k != len(acc.frame_holes) or k == 0:
+            raise ValueError(f"the real accumulator holds {k} frames and {name!r} {len(acc.frame_holes)}; "
+                             f"need the same frames")
+    draws = np.random.default_rng([seed, 8101]).integers(0, k, size=(n, k))
+    frames_in_bin = [int(sum(x.size > 0 for x in real.res[i])) for i in range(len(DEPTH_BINS))]
+    real_sd = _resampled_sd(real, draws)
+    hr = np.asarray(real.frame_holes, float)
+    real_rate = [hr[idx, 0].sum() / max(hr[idx, 1].sum(), 1) for idx in draws]
+    out = {}
+    for name, acc in models.items():
+        sd = _resampled_sd(acc, draws)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.where(real_sd > 0, sd / real_sd, np.nan)
+        hm = np.asarray(acc.frame_holes, float)
+        diff = [100 * (hm[idx, 0].sum() / max(hm[idx, 1].sum(), 1) - r) for idx, r in zip(draws, real_rate)]
+        iou = np.asarray(acc.iou, float) if len(acc.iou) == k else np.full(k, np.nan)
+        out[name] = {"resamples": n, "frames": k, "frames_in_bin": frames_in_bin,
+                     "sd_ratio": [_interval(ratios[:, i]) for i in range(len(DEPTH_BINS))],
+                     "hole_rate_diff_points": _interval(diff),
+                     "hole_iou": _interval([np.nanmean(iou[idx]) if np.isfinite(iou[idx]).any() else np.nan
+                                            for idx in draws])}
+    return out
+
+
+def _resampled_sd(acc: Accumulator, draws: np.ndarray) -> np.ndarray:
+    """(resamples, bins) robust sd of the residuals of each resample's frames (every
+    BOOTSTRAP_STRIDE-th residual of a frame and bin)."""
+    out = np.full((len(draws), len(DEPTH_BINS)), np.nan)
     for i in range(len(DEPTH_BINS)):
-        a = [x[::BOOTSTRAP_STRIDE] for x in real.res[i]]
-        b = [x[::BOOTSTRAP_STRIDE] for x in model.res[i]]
-        out["frames_in_bin"].append(int(sum(x.size > 0 for x in real.res[i])))
-        ratios = []
-        for idx in draws:
-            ra = robust_sd(np.concatenate([a[j] for j in idx]))
-            rb = robust_sd(np.concatenate([b[j] for j in idx]))
-            ratios.append(rb / ra if ra > 0 else np.nan)
-        out["sd_ratio"].append(_interval(ratios))
-    hr, hm = np.asarray(real.frame_holes, float), np.asarray(model.frame_holes, float)
-    diff = [100 * (hm[idx, 0].sum() / max(hm[idx, 1].sum(), 1) - hr[idx, 0].sum() / max(hr[idx, 1].sum(), 1))
-            for idx in draws]
-    out["hole_rate_diff_points"] = _interval(diff)
-    iou = np.asarray(model.iou, float) if len(model.iou) == k else np.full(k, np.nan)
-    out["hole_iou"] = _interval([np.nanmean(iou[idx]) if np.isfinite(iou[idx]).any() else np.nan for idx in draws])
+        x = [r[::BOOTSTRAP_STRIDE] for r in acc.res[i]]
+        for j, idx in enumerate(draws):
+            out[j, i] = robust_sd(np.concatenate([x[f] for f in idx]))
     return out
 
 

@@ -102,12 +102,12 @@ def test_goal_intervals_resample_frames_and_cover_what_the_frames_say():
     noisier = replace(truth, noise_gain=(1.6,) * 6)
     frames = _frames(truth, n=3)
     real, _ = accumulate(frames, None, seed=0, variogram=False)
-    same = goal_intervals(real, real, seed=0, n=50)
+    same = goal_intervals(real, {"real": real}, seed=0, n=50)["real"]
     assert same["frames"] == len(frames) and same["hole_rate_diff_points"] == [0.0, 0.0]
     for lo_hi, k in zip(same["sd_ratio"], same["frames_in_bin"]):
         assert k == 0 or lo_hi == [1.0, 1.0], (lo_hi, k)
     model, depths = accumulate(frames, noisier, seed=0, variogram=False, against=[f.depth for f in frames])
-    iv = goal_intervals(real, model, seed=0, n=200)
+    iv = goal_intervals(real, {"noisier": model}, seed=0, n=200)["noisier"]
     pooled = model.summary()["sd_mm"]
     ref = real.summary()["sd_mm"]
     bins = [i for i, k in enumerate(iv["frames_in_bin"]) if k >= 3]
@@ -118,7 +118,7 @@ def test_goal_intervals_resample_frames_and_cover_what_the_frames_say():
     lo, hi = iv["hole_iou"]
     assert 0.0 < lo <= model.summary()["hole_iou"] <= hi <= 1.0
     with pytest.raises(ValueError, match="same frames"):
-        goal_intervals(real, accumulate(frames[:2], truth, seed=0, variogram=False)[0], seed=0)
+        goal_intervals(real, {"fewer": accumulate(frames[:2], truth, seed=0, variogram=False)[0]}, seed=0)
 
 
 def test_dropout_fills_a_shortfall_and_is_left_out_where_it_only_costs_overlap():
