@@ -120,6 +120,15 @@ def _colour_frames(truth: KinectV1Params, n: int, first_seed: int, colour=patche
     return frames
 
 
+def _hole_iou_and_rate(frames: list[Frame], params: KinectV1Params) -> tuple[float, float]:
+    ious, holes = [], 0
+    for f in frames:
+        a, b = simulate_mm(f, params, seed=3) == 0, f.depth == 0
+        ious.append((a & b).sum() / (a | b).sum())
+        holes += int(a.sum())
+    return float(np.mean(ious)), holes / sum(f.depth.size for f in frames)
+
+
 def test_fit_recovers_a_planted_dependence_on_colour():
     truth = KinectV1Params(hole_features=("dark",), hole_coef=(-2.0, 1.5), hole_noise=1.0)
     frames = _colour_frames(truth, 3, 0)
@@ -135,23 +144,7 @@ def test_fit_recovers_a_planted_dependence_on_colour():
     same_rate = float(ndtri(np.mean(ndtr(-2.0 + 1.5 * np.linspace(0.0, 1.0, 1001)))))  # dark is uniform
     blind = KinectV1Params(hole_features=("depth",), hole_coef=(same_rate, 0.0), hole_noise=1.0)
 
-    def iou(params):
-        out = []
-        for f in held:
-            a, b = simulate_mm(f, params, seed=3) == 0, f.depth == 0
-            out.append((a & b).sum() / (a | b).sum())
-        return float(np.mean(out))
-
-    assert iou(fitted) > iou(blind) + 0.05
-
-
-def _hole_iou_and_rate(frames: list[Frame], params: KinectV1Params) -> tuple[float, float]:
-    ious, holes = [], 0
-    for f in frames:
-        a, b = simulate_mm(f, params, seed=3) == 0, f.depth == 0
-        ious.append((a & b).sum() / (a | b).sum())
-        holes += int(a.sum())
-    return float(np.mean(ious)), holes / sum(f.depth.size for f in frames)
+    assert _hole_iou_and_rate(held, fitted)[0] > _hole_iou_and_rate(held, blind)[0] + 0.05
 
 
 def test_the_intercept_may_add_a_little_hole_rate_for_overlap_and_no_more(monkeypatch):
