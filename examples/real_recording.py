@@ -576,7 +576,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(sum(widths), 4.6), squeeze=False,
                              gridspec_kw={"width_ratios": widths})
     for ax, (key, title, recs) in zip(axes[0], panels):
-        labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x"
+        labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
@@ -603,6 +603,9 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
         ax.set_xticks(range(len(recs)), labels, fontsize=7)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"best.pt (selected on held-out training frames) on the test split, {rows[-1]['test_frames']} frames; "
+                 "bar: mean over seeds, whiskers: 95 % interval (Student t), dots: one seed each; "
+                 "budget: multiple of the demo's steps (optimisation steps); s: session", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)

@@ -174,10 +174,11 @@ def figure(rep: dict, frames: list[Frame], params: KinectV1Params, seed: int, pa
     for a in ax[2]:
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    g = rep["goals"]["calibrated"]
-    fig.suptitle(f"kinect_v1 against the recording, held-out frames: calibrated sd within 15 % "
-                 f"{'yes' if g['sd_within_15pc'] else 'no'}, hole rate {g['hole_rate_diff_points']:+.1f} points, "
-                 f"hole IoU {g['hole_iou']:.2f}")
+    g, src = rep["goals"]["calibrated"], rep.get("source", {})
+    fig.suptitle(f"kinect_v1 against the recording, split {src.get('split', '?')}: {src.get('eval_frames', '?')} "
+                 f"frames the fit did not see (fit on {src.get('fit_frames', '?')}, seed {src.get('seed', '?')}); "
+                 f"calibrated sd within 15 % in every bin: {'yes' if g['sd_within_15pc'] else 'no'}, hole rate "
+                 f"{g['hole_rate_diff_points']:+.1f} points, hole IoU {g['hole_iou']:.3f}")
     fig.tight_layout()
     fig.savefig(path, dpi=70)
     plt.close(fig)
