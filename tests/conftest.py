@@ -137,6 +137,35 @@ def run_cli(*args, check=True, timeout=600, env=None):
     return p
 
 
+def run_main(*args, check=True, env=None):
+    """`simloc ARGS` through the CLI's own `main` in this process, for commands that are refused
+    or only print (a fresh interpreter costs about a second of imports each): returns a
+    CompletedProcess with its exit status and what it printed. argparse's usage errors exit 2
+    as they would from the console; the environment is restored afterwards, so a command that
+    sets a variable (an OpenGL platform, OpenMP settings) leaves this process as it was."""
+    import contextlib
+    import io
+
+    from simloc.commands.cli import main
+
+    argv = [str(a) for a in args]
+    saved = dict(os.environ)
+    os.environ.update(env or {})
+    out, err = io.StringIO(), io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as e:  # argparse: --help, usage errors
+                code = 0 if e.code is None else e.code if isinstance(e.code, int) else 2
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    if check and code != 0:
+        raise AssertionError(f"simloc {' '.join(argv)} failed ({code}):\n{err.getvalue()}")
+    return subprocess.CompletedProcess(["simloc", *argv], code, out.getvalue(), err.getvalue())
+
+
 @pytest.fixture(scope="session")
 def room_built():
     from simloc.scene.build import build_scene

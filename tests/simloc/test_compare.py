@@ -14,7 +14,7 @@ from simloc.dataset.compare import compare_frame, match_frames, psnr
 from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
 from simloc.format import read_rig
 from simloc.geometry import axis_angle_to_rotation
-from tests.conftest import realdata, run_cli
+from tests.conftest import realdata, run_cli, run_main
 
 SIZE = ("--width", 96, "--height", 72)
 
@@ -150,7 +150,7 @@ def test_bad_comparisons_are_refused_in_one_line(seven_scenes_rig_twin, small_da
         (("--data", rec, "--render", tmp_path / "none"), "--render"),
         (("--data", small_dataset, "--render", small_dataset, "--pose-tol-m", "-1"), "--pose-tol-m"),
     ):
-        p = run_cli("compare", *args, "--no-progress", check=False)
+        p = run_main("compare", *args, "--no-progress", check=False)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and words in p.stderr, p.stderr
     other = tmp_path / "other"
     shutil.copytree(out["default"], other)
@@ -159,5 +159,5 @@ def test_bad_comparisons_are_refused_in_one_line(seven_scenes_rig_twin, small_da
         row = lines[0].split()
         row[3] = str(float(row[3]) + 1.0)
         f.write_text("\n".join([" ".join(row), *lines[1:]]) + "\n")
-    p = run_cli("compare", "--data", rec, "--render", other, "--no-progress", check=False)
+    p = run_main("compare", "--data", rec, "--render", other, "--no-progress", check=False)
     assert p.returncode == 2 and "none of its 12 poses matches" in p.stderr and not (other / "compare").exists()

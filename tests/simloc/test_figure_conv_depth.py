@@ -4,7 +4,7 @@ import numpy as np
 
 from simloc.sensors.blur import box_blur_depth
 from simloc.sensors.figures import backproject, edge_fraction
-from tests.conftest import run_cli
+from tests.conftest import run_cli, run_main
 
 
 def test_backprojection_of_a_fronto_parallel_plane_is_flat():
@@ -44,7 +44,7 @@ def test_conv_depth_command_writes_a_png(small_dataset, tmp_path):
     p = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "1/5", "--out", out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "smeared" in p.stdout
-    bad = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "1/999", "--out", out, check=False)
+    bad = run_main("figure", "conv-depth", "--data", small_dataset, "--frame", "1/999", "--out", out, check=False)
     assert bad.returncode == 2 and "frame-000999.depth.png" in bad.stderr
-    bad = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "x", check=False)
+    bad = run_main("figure", "conv-depth", "--data", small_dataset, "--frame", "x", check=False)
     assert bad.returncode == 2 and "SEQ/INDEX" in bad.stderr

@@ -15,7 +15,7 @@ from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
 from simloc.format import read_depth_png, read_pose, read_split
 from simloc.geometry import axis_angle_to_rotation, look_at
 from simloc.render import free_views as fv
-from tests.conftest import run_cli
+from tests.conftest import run_cli, run_main
 
 
 def _pose(t, R=None):
@@ -139,7 +139,7 @@ def test_bad_free_space_requests_are_refused_in_one_line(twin_without_test_poses
         (("--scene", twin, "--frames", 4, "--trajectory", data / "seq-01"), "--trajectory"),
         (("--scene", twin, "--frames", 4, "--max-unobserved", 2), "--max-unobserved"),
     ):
-        p = run_cli("render", "--poses", "free-space", *args, "--width", 80, "--height", 60, "--out",
+        p = run_main("render", "--poses", "free-space", *args, "--width", 80, "--height", 60, "--out",
                     tmp_path / "x", "--no-progress", check=False)
         assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1 and words in p.stderr, p.stderr
         assert not (tmp_path / "x").exists()

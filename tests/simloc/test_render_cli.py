@@ -16,7 +16,7 @@ import pytest
 
 from simloc.format import read_camera_json, read_depth_png, read_pose, read_split
 from simloc.geometry import rigidity_error
-from tests.conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_cli, run_main
 
 SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,
          "--width", 96, "--height", 72, "--no-progress"]
@@ -164,7 +164,7 @@ def test_shards_merge_by_copying_folders(small_ref, tmp_path):
 
 def test_resume_refuses_different_settings(small_ref, tmp_path):
     out = _copy_of(small_ref, tmp_path / "d")
-    p = run_cli("render", *SMALL, "--out", out, "--resume", "--seed", 5, check=False)
+    p = run_main("render", *SMALL, "--out", out, "--resume", "--seed", 5, check=False)
     assert p.returncode == 2 and "different settings" in p.stderr and "seed" in p.stderr
 
 
@@ -181,22 +181,30 @@ def test_resume_refuses_different_settings(small_ref, tmp_path):
     (["--scene", "missing.obj", "--frames", 10], r"missing.obj: mesh file not found"),
 ])
 def test_bad_input_gives_clear_error_and_no_traceback(tmp_path, args, message):
-    p = run_cli("render", *args, "--out", tmp_path / "o", "--no-progress", check=False)
+    p = run_main("render", *args, "--out", tmp_path / "o", "--no-progress", check=False)
     assert p.returncode == 2
     assert re.search(message, p.stderr), p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_the_console_command_refuses_in_one_line_without_a_traceback(tmp_path):
+    """The refusals above run through `main` in this process; here the same through a fresh
+    `python -m simloc`, which is what a user types (its exit status and stderr)."""
+    p = run_cli("render", "--scene", "no-such-scene", "--frames", 10, "--out", tmp_path / "o", check=False)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "unknown scene 'no-such-scene'" in p.stderr, p.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_existing_output_needs_resume_or_force(tmp_path):
     out = tmp_path / "d"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    p = run_cli("render", *SMALL, "--out", out, check=False)
+    p = run_main("render", *SMALL, "--out", out, check=False)
     assert p.returncode == 2 and "exists and is not empty" in p.stderr and "--force" in p.stderr
     # without a simloc manifest the folder is not simloc's: --force refuses and removes nothing
     (out / "seq-05").mkdir()
     (out / "seq-05" / "frame-000000.pose.txt").write_text("a real 7-Scenes frame")
-    p = run_cli("render", *SMALL, "--out", out, "--force", check=False)
+    p = run_main("render", *SMALL, "--out", out, "--force", check=False)
     assert p.returncode == 2 and "no manifest.json" in p.stderr, p.stderr
     assert (out / "seq-05" / "frame-000000.pose.txt").is_file() and (out / "notes.txt").is_file()
 
@@ -219,25 +227,25 @@ def test_force_removes_only_what_the_manifest_lists(small_ref, tmp_path):
 def test_unwritable_output(tmp_path):
     ro = tmp_path / "ro"
     ro.mkdir(mode=0o500)
-    p = run_cli("render", *SMALL, "--out", ro / "d", check=False)
+    p = run_main("render", *SMALL, "--out", ro / "d", check=False)
     assert p.returncode == 2 and "not writable" in p.stderr
 
 
 def test_unwritable_output_path_under_a_file(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
-    p = run_cli("render", *SMALL, "--out", f / "d", check=False)
+    p = run_main("render", *SMALL, "--out", f / "d", check=False)
     assert p.returncode == 2 and "not writable" in p.stderr
 
 
 def test_scenes_and_info_commands(small_dataset):
-    p = run_cli("scenes")
+    p = run_main("scenes")
     first = [line.split()[0] for line in p.stdout.splitlines()]
     assert "room" in first
-    p = run_cli("info", small_dataset)
+    p = run_main("info", small_dataset)
     assert "120 frames in 3 sequences" in p.stdout
     assert p.stdout.count("complete") >= 3 and "INCOMPLETE" not in p.stdout
-    s = json.loads(run_cli("info", small_dataset, "--json").stdout)
+    s = json.loads(run_main("info", small_dataset, "--json").stdout)
     assert s["frames"] == 120 and s["valid_depth"] > 0.8
 
 

@@ -16,7 +16,7 @@ from simloc.format import read_split
 from simloc.render.job import plan_sequences
 from simloc.render.sim7 import REAL_TOTAL, SIM7, sim7_frames
 from simloc.scene.library import resolve_scene
-from tests.conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_cli, run_main
 
 # the official splits (train / test sequence numbers) of the real scenes (docs/format.md)
 REAL_SPLITS = {
@@ -87,7 +87,7 @@ def test_sim7_frames_keep_the_real_proportions():
     f = sim7_frames(4300)
     assert f["sim-office"] == 1000 and f["sim-heads"] == 200 and f["sim-stairs"] == 300
     assert sim7_frames(None)["sim-chess"] is None
-    p = run_cli("render", "--scene", "sim7", "--frames", 40, "--out", "/nonexistent/sim7", check=False)
+    p = run_main("render", "--scene", "sim7", "--frames", 40, "--out", "/nonexistent/sim7", check=False)
     assert p.returncode == 2 and "with --scene sim7 give --frames 79 or more" in p.stderr, p.stderr
 
 

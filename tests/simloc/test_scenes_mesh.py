@@ -19,7 +19,7 @@ from simloc.render.trajectory import plan_sequence
 from simloc.scene.build import build_scene
 from simloc.scene.library import resolve_scene
 from simloc.scene.meshes import MeshFileError, load_mesh_file, scene_from_mesh_file
-from tests.conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_main
 
 RED = (200, 30, 30)
 
@@ -157,9 +157,9 @@ def test_unreadable_and_empty_mesh_files_give_clear_errors(meshes):
         load_mesh_file(meshes / "garbage.glb")
     with pytest.raises(SimlocError, match=r"missing\.stl: mesh file not found"):
         resolve_scene(str(meshes / "missing.stl"))
-    p = run_cli("render", "--scene", meshes / "empty.obj", "--frames", 4, "--out", meshes / "o", check=False)
+    p = run_main("render", "--scene", meshes / "empty.obj", "--frames", 4, "--out", meshes / "o", check=False)
     assert p.returncode == 2 and "empty.obj: no triangles" in p.stderr and "Traceback" not in p.stderr
-    p = run_cli("render", "--scene", "room", "--scale", 2, "--out", meshes / "o", check=False)
+    p = run_main("render", "--scene", "room", "--scale", 2, "--out", meshes / "o", check=False)
     assert p.returncode == 2 and "--scale: only for mesh-file scenes" in p.stderr
 
 

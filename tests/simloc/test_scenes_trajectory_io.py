@@ -20,7 +20,7 @@ from simloc.render.trajectory_io import (
     read_tum,
     write_tum,
 )
-from tests.conftest import run_cli
+from tests.conftest import run_cli, run_main
 
 
 def _poses(n, rng, center=(0.0, 0.0, 0.3), radius=2.5):
@@ -117,7 +117,7 @@ def test_replay_renders_exactly_the_given_poses(tmp_path):
     (tmp_path / "given" / "TestSplit.txt").write_text("sequence1\r\n")
     rep = load_replay([str(tmp_path / "given")])
     assert list(rep.sequences) == [1] and rep.test == [1]
-    p = run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", seq, "--frames", 10, "--out",
+    p = run_main("render", "--scene", tmp_path / "box.ply", "--trajectory", seq, "--frames", 10, "--out",
                 tmp_path / "o2", check=False)
     assert p.returncode == 2 and "--frames cannot be combined with --trajectory" in p.stderr
 
@@ -197,5 +197,5 @@ def test_render_with_trajectory_align_writes_the_moved_poses(tmp_path):
     A = np.asarray(json.loads((out / "manifest.json").read_text())["trajectory_alignment"])
     np.testing.assert_allclose(W, A @ read_tum(tmp_path / "far.txt").T_world_cam, atol=1e-9)
     assert np.linalg.norm(W[:, :2, 3].mean(0)) < 0.5  # centred on the orbit around the box
-    p = run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory-align", "--out", tmp_path / "o", check=False)
+    p = run_main("render", "--scene", tmp_path / "box.ply", "--trajectory-align", "--out", tmp_path / "o", check=False)
     assert p.returncode == 2 and "--trajectory-align needs --trajectory" in p.stderr

@@ -18,7 +18,7 @@ from simloc.render import twin
 from simloc.render.trajectory_io import Replay, Trajectory
 from simloc.scene.build import FreeSpace
 from simloc.sensors.base import FLAG_UNOBSERVED
-from tests.conftest import run_cli
+from tests.conftest import run_cli, run_main
 
 
 def _frames(root, seq):
@@ -149,7 +149,7 @@ def test_bad_render_options_are_refused_in_one_line(small_dataset, room_twin, tm
                         ([*traj, "--jitter", "0.1m,5deg", "--max-unobserved", 1.5], "--max-unobserved"),
                         ([*traj, "--copies", 0], "--copies"), ([*traj, "--scale", 2], "twin"),
                         ([*traj, "--trajectory-align"], "twin")):
-        p = run_cli(*base, *extra, "--out", tmp_path / "x", check=False)
+        p = run_main(*base, *extra, "--out", tmp_path / "x", check=False)
         lines = p.stderr.strip().splitlines()
         assert p.returncode == 2 and len(lines) == 1 and word in lines[0], p.stderr
 
