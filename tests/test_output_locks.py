@@ -96,7 +96,7 @@ def test_a_cell_claimed_by_another_process_is_left_to_it(simds, tmp_path, capsys
     assert rc == 0, err
     assert "runs/ideal/pointnet_pose/seed0: skipped, is being written by pid" in err
     assert not list((out / "datasets").glob(".*.lock")), list((out / "datasets").iterdir())
-    assert (out / "datasets" / "ideal" / "manifest.json").is_file()
+    assert not (out / "datasets" / "ideal").exists()  # the source is rendered ideal: it is the condition's data
 
 
 def test_a_read_only_output_is_named_not_its_lock_file(scene, tmp_path, capsys, monkeypatch):

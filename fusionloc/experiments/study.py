@@ -157,6 +157,8 @@ def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: 
         if twin is None:
             raise StudyError(f"depth condition {cond.label!r} needs --twin TWIN.ply")
         return make_twin_dataset(src, twin, cond, out.parent, out, workers)
+    if _already_ideal(src, cond):
+        return src
     manifest = out / "manifest.json"
     if manifest.is_file() and json.loads(manifest.read_text()).get("complete"):
         return out
@@ -186,6 +188,17 @@ def make_condition_dataset(src: Path, cond: DepthCondition, out: Path, workers: 
             cmd += ["--sensor-profile", cond.profile]
     _run(cmd)
     return out
+
+
+def _already_ideal(src: Path, cond: DepthCondition) -> bool:
+    """`ideal` on a dataset rendered with the ideal sensor at its default parameters is that
+    dataset: degrading it would only copy each depth.ideal.png into depth.png."""
+    if cond.sensor != "ideal" or cond.noise_scale is not None or cond.off or cond.near_mode or cond.profile:
+        return False
+    from simloc.sensors.base import get_sensor
+
+    sensor = json.loads((src / "manifest.json").read_text()).get("sensor") or {}
+    return sensor.get("name") == "ideal" and sensor.get("params") == get_sensor("ideal").params()
 
 
 def valid_depth_fraction(root: Path, split: str = "test", samples: int = 30) -> float:
@@ -291,7 +304,8 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
                 if refine and twin is not None:
                     icp_map = twin  # every condition aligns to the same map: the twin
                 elif refine:
-                    icp_map = out / "datasets" / f"{ds.name}.icp_map.ply"
+                    name = ds.name if ds.parent == out / "datasets" else cond.slug  # ds may be the source
+                    icp_map = out / "datasets" / f"{name}.icp_map.ply"
                     if not icp_map.is_file():
                         load_or_build_map(None, ds, IcpConfig(), None, base.progress).save(icp_map)
             datasets[key] = (ds, valid_depth_fraction(ds), icp_map, extra)

@@ -5,6 +5,7 @@ import csv
 import json
 import shutil
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,6 +47,24 @@ def _cells(out):
             for p in (out / "runs").glob("*/*/seed*/eval_test/metrics.json")}
 
 
+def test_ideal_is_made_unless_the_source_already_is_ideal_at_its_defaults(tmp_path):
+    from fusionloc.experiments.study import _already_ideal, parse_condition
+
+    def source(name, **params):
+        d = tmp_path / str(len(list(tmp_path.iterdir())))
+        d.mkdir()
+        (d / "manifest.json").write_text(json.dumps({"sensor": {"name": name, "params": params}}))
+        return d
+
+    from simloc.sensors.base import get_sensor
+
+    defaults = get_sensor("ideal").params()
+    assert _already_ideal(source("ideal", **defaults), parse_condition("ideal"))
+    assert not _already_ideal(source("ideal", **{**defaults, "max_depth": 3.5}), parse_condition("ideal"))
+    assert not _already_ideal(source("kinect_v1"), parse_condition("ideal"))
+    assert not _already_ideal(source("ideal", **defaults), parse_condition("kinect_v1"))
+
+
 def test_miniature_study_writes_every_cell_and_resumes(small_dataset, tmp_path):
     out = tmp_path / "study"
     args = ["study", "--data", str(small_dataset), "--models", "pointnet_pose,depth_posenet",
@@ -66,6 +85,10 @@ def test_miniature_study_writes_every_cell_and_resumes(small_dataset, tmp_path):
     # the degraded dataset was made once, from the ideal depth, with the effect switched off
     manifest = (out / "datasets" / "kinect_v1@2_shadows=off" / "manifest.json").read_text()
     assert '"shadows"' in manifest
+    # `ideal` on a dataset rendered ideal is that dataset: no copy is made, its cells train on it
+    assert not (out / "datasets" / "ideal").exists()
+    cfg = json.loads((out / "runs" / "ideal" / "pointnet_pose" / "seed0" / "config.json").read_text())
+    assert Path(cfg["data"]).resolve() == small_dataset.resolve()
 
     # resumed: nothing finished is redone
     before = _cells(out)

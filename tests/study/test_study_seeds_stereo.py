@@ -7,14 +7,27 @@ import csv
 import warnings
 
 import numpy as np
+import pytest
 
 from fusionloc.commands.cli import main
+from simloc.commands.cli import main as simloc_main
 from tests.study.test_study import TINY
 
 
-def test_two_seeds_and_stereo_end_to_end(small_dataset, tmp_path):
+@pytest.fixture(scope="module")
+def walks(tmp_path_factory):
+    """Three walks of 12 frames at 160x120, ideal: the stereo condition renders every frame
+    again through a second camera at the sensor's native 640x480, about 0.13 s a frame."""
+    out = tmp_path_factory.mktemp("walks") / "room"
+    assert simloc_main(["render", "--scene", "room", "--frames", "36", "--sequences", "3", "--test-sequences", "1",
+                        "--width", "160", "--height", "120", "--sensor", "ideal", "--workers", "1", "--no-progress",
+                        "--out", str(out)]) == 0
+    return out
+
+
+def test_two_seeds_and_stereo_end_to_end(walks, tmp_path):
     out = tmp_path / "study"
-    args = ["study", "--data", str(small_dataset), "--models", "pointnet_pose", "--depth", "ideal,stereo",
+    args = ["study", "--data", str(walks), "--models", "pointnet_pose", "--depth", "ideal,stereo",
             "--seeds", "2", "--out", str(out), *TINY]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -31,7 +44,7 @@ def test_two_seeds_and_stereo_end_to_end(small_dataset, tmp_path):
     first = md.split("## median translation error (m), labels exact")[1].split("Difference")[0]
     assert first.count("(n=2)") == 2 and "±" in first  # each cell: mean ± 95 % CI over 2 seeds
     # the stereo dataset was rendered with the source's poses
-    src = sorted((small_dataset / "seq-01").glob("*.pose.txt"))
+    src = sorted((walks / "seq-01").glob("*.pose.txt"))
     st = sorted((out / "datasets" / "stereo" / "seq-01").glob("*.pose.txt"))
     assert len(src) == len(st) > 0
     for a, b in zip(src[::10], st[::10]):
