@@ -141,8 +141,9 @@ def run_main(*args, check=True, env=None):
     """`simloc ARGS` through the CLI's own `main` in this process, for commands that are refused
     or only print (a fresh interpreter costs about a second of imports each): returns a
     CompletedProcess with its exit status and what it printed. argparse's usage errors exit 2
-    as they would from the console; the environment is restored afterwards, so a command that
-    sets a variable (an OpenGL platform, OpenMP settings) leaves this process as it was."""
+    as they would from the console. The environment is restored afterwards (OpenMP settings and
+    the like), except the OpenGL platform once OpenGL is imported: that choice is made once per
+    process, and simloc checks that the variable still names it."""
     import contextlib
     import io
 
@@ -159,8 +160,11 @@ def run_main(*args, check=True, env=None):
             except SystemExit as e:  # argparse: --help, usage errors
                 code = 0 if e.code is None else e.code if isinstance(e.code, int) else 2
     finally:
+        platform = os.environ.get("PYOPENGL_PLATFORM")
         os.environ.clear()
         os.environ.update(saved)
+        if "OpenGL" in sys.modules and platform is not None:
+            os.environ["PYOPENGL_PLATFORM"] = platform
     if check and code != 0:
         raise AssertionError(f"simloc {' '.join(argv)} failed ({code}):\n{err.getvalue()}")
     return subprocess.CompletedProcess(["simloc", *argv], code, out.getvalue(), err.getvalue())
@@ -201,6 +205,6 @@ def shared_folder(tmp_path_factory, name: str, make) -> Path:
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory):
     """A small rendered room dataset: 3 sequences x 40 frames at 160x120, ideal sensor."""
-    return shared_folder(tmp_path_factory, "room", lambda out: run_cli(
+    return shared_folder(tmp_path_factory, "room", lambda out: run_main(
         "render", "--scene", "room", "--frames", 120, "--sequences", 3, "--test-sequences", 1, "--width", 160,
         "--height", 120, "--sensor", "ideal", "--out", out, "--workers", 1, "--no-progress"))

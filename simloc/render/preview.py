@@ -139,8 +139,7 @@ def _draw(built, trajs, chosen, shots, stats: PreviewStats, out: Path, dmin: flo
     rows = (n + cols - 1) // cols
     fig = plt.figure(figsize=(3.0 * cols + 5.0, 4.6 * rows + 0.6), dpi=100)
     gs = fig.add_gridspec(2 * rows, cols + 2, width_ratios=[1] * cols + [0.06, 1.7], wspace=0.3)
-    cmap = plt.get_cmap("turbo").copy()
-    cmap.set_under("black")
+    cmap = plt.get_cmap("turbo").with_extremes(under="black")
     for k, ((rgb, depth), (s, i)) in enumerate(zip(shots, chosen)):
         r, c = divmod(k, cols)
         ax = fig.add_subplot(gs[2 * r, c])

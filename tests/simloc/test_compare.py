@@ -14,7 +14,7 @@ from simloc.dataset.compare import compare_frame, match_frames, psnr
 from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
 from simloc.format import read_rig
 from simloc.geometry import axis_angle_to_rotation
-from tests.conftest import realdata, run_cli, run_main
+from tests.conftest import realdata, run_main
 
 SIZE = ("--width", 96, "--height", 72)
 
@@ -25,14 +25,14 @@ def seven_scenes_rig_twin(tmp_path_factory):
     twin drawn at the recording's training poses in the default rig and in --rig registered."""
     root = tmp_path_factory.mktemp("rig")
     rec = root / "rec"
-    run_cli("render", "--scene", "room", "--frames", 24, "--sequences", 2, "--test-sequences", 1, *SIZE,
+    run_main("render", "--scene", "room", "--frames", 24, "--sequences", 2, "--test-sequences", 1, *SIZE,
             "--rig", "7scenes", "--sensor", "ideal", "--out", rec, "--workers", 1, "--no-progress")
     twin = root / "twin.ply"
     reconstruct(ReconstructConfig(data=str(rec), out=str(twin), progress=False))
     out = {}
     for name, extra in (("default", ()), ("registered", ("--rig", "registered"))):
         out[name] = root / name
-        run_cli("render", "--scene", twin, "--trajectory", rec / "seq-01", "--sensor", "ideal", *SIZE, *extra,
+        run_main("render", "--scene", twin, "--trajectory", rec / "seq-01", "--sensor", "ideal", *SIZE, *extra,
                 "--out", out[name], "--workers", 1, "--no-progress")
     return rec, out
 
@@ -50,7 +50,7 @@ def test_source_rig_colour_matches_the_recording_better_than_registered(seven_sc
     rec, out = seven_scenes_rig_twin
     res = {}
     for name, d in out.items():
-        p = run_cli("compare", "--data", rec, "--render", d, "--out", tmp_path / name, "--no-progress")
+        p = run_main("compare", "--data", rec, "--render", d, "--out", tmp_path / name, "--no-progress")
         res[name] = json.loads((tmp_path / name / "compare.json").read_text())["summary"]
         assert "compared 12 frames" in p.stdout
     assert res["default"]["same_rig"] and not res["registered"]["same_rig"]
@@ -73,9 +73,9 @@ def test_source_rig_wins_on_the_real_recording(tmp_path):
     psnrs = {}
     for name, extra in (("default", ()), ("registered", ("--rig", "registered"))):
         r = tmp_path / name
-        run_cli("render", "--scene", twin, "--trajectory", poses, "--sensor", "ideal", *extra, "--out", r,
+        run_main("render", "--scene", twin, "--trajectory", poses, "--sensor", "ideal", *extra, "--out", r,
                 "--no-progress")
-        run_cli("compare", "--data", data, "--render", r, "--no-figure", "--no-progress")
+        run_main("compare", "--data", data, "--render", r, "--no-figure", "--no-progress")
         psnrs[name] = json.loads((r / "compare" / "compare.json").read_text())["summary"]["colour_psnr_db_median"]
     assert psnrs["default"] > psnrs["registered"] + 0.5, psnrs
 
@@ -83,7 +83,7 @@ def test_source_rig_wins_on_the_real_recording(tmp_path):
 def test_a_dataset_compared_with_itself_is_exact(seven_scenes_rig_twin, tmp_path):
     rec, _ = seven_scenes_rig_twin
     for ref in ("depth", "ideal"):  # the ideal sensor: depth.png is depth.ideal.png within its range
-        run_cli("compare", "--data", rec, "--render", rec, "--out", tmp_path / "self", "--reference", ref,
+        run_main("compare", "--data", rec, "--render", rec, "--out", tmp_path / "self", "--reference", ref,
                 "--no-figure" if ref == "ideal" else "--no-progress", "--no-progress")
         s = json.loads((tmp_path / "self" / "compare.json").read_text())["summary"]
         assert s["frames"] == 24 and s["frames_unmatched"] == 0 and s["reference"] == ref

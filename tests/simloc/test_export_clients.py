@@ -18,14 +18,14 @@ from simloc.commands.cli import main as simloc_main
 from simloc.dataset.export.scene_coords import backproject, cell_centres
 from simloc.format import read_depth_png, read_pose, read_rig
 from simloc.geometry import invert_rigid
-from tests.conftest import run_cli
+from tests.conftest import run_main
 
 W, H = 80, 60
 FORMATS = ("ace", "dsacstar", "tum", "colmap", "kapture")
 
 
 def _render(root, rig):
-    run_cli("render", "--scene", "room", "--frames", 6, "--sequences", 2, "--test-sequences", 1, "--width", W,
+    run_main("render", "--scene", "room", "--frames", 6, "--sequences", 2, "--test-sequences", 1, "--width", W,
             "--height", H, "--rig", rig, "--out", root, "--workers", 1, "--no-progress", "--seed", 3)
     return root
 
@@ -215,7 +215,7 @@ def test_render_replays_a_colmap_images_txt(exported, tmp_path):
     """`simloc render --trajectory images.txt` renders at the poses COLMAP holds (the colour camera's)."""
     data, outs = exported
     out = tmp_path / "replay"
-    run_cli("render", "--scene", "room", "--trajectory", outs["colmap"] / "sparse" / "0" / "images.txt",
+    run_main("render", "--scene", "room", "--trajectory", outs["colmap"] / "sparse" / "0" / "images.txt",
             "--sensor", "ideal", "--width", 40, "--height", 30, "--out", out, "--workers", 1, "--no-progress")
     frames = _frames(data)
     names = sorted((f"seq-{s:02d}/frame-{i:06d}", _T_world_color(data, T)) for _, s, i, T in frames)

@@ -4,7 +4,7 @@ import numpy as np
 
 from simloc.sensors.blur import box_blur_depth
 from simloc.sensors.figures import backproject, edge_fraction
-from tests.conftest import run_cli, run_main
+from tests.conftest import run_main
 
 
 def test_backprojection_of_a_fronto_parallel_plane_is_flat():
@@ -41,7 +41,7 @@ def test_convolution_smears_only_at_depth_edges():
 
 def test_conv_depth_command_writes_a_png(small_dataset, tmp_path):
     out = tmp_path / "fig2.png"
-    p = run_cli("figure", "conv-depth", "--data", small_dataset, "--frame", "1/5", "--out", out)
+    p = run_main("figure", "conv-depth", "--data", small_dataset, "--frame", "1/5", "--out", out)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "smeared" in p.stdout
     bad = run_main("figure", "conv-depth", "--data", small_dataset, "--frame", "1/999", "--out", out, check=False)

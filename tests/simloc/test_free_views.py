@@ -15,7 +15,7 @@ from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
 from simloc.format import read_depth_png, read_pose, read_split
 from simloc.geometry import axis_angle_to_rotation, look_at
 from simloc.render import free_views as fv
-from tests.conftest import run_cli, run_main
+from tests.conftest import run_main
 
 
 def _pose(t, R=None):
@@ -103,7 +103,7 @@ def twin_without_test_poses(small_dataset, tmp_path_factory):
 def test_free_space_views_keep_their_promises(twin_without_test_poses, tmp_path):
     data, twin = twin_without_test_poses
     out = tmp_path / "views"
-    run_cli("render", "--scene", twin, "--poses", "free-space", "--frames", 16, "--sensor", "ideal",
+    run_main("render", "--scene", twin, "--poses", "free-space", "--frames", 16, "--sensor", "ideal",
             "--width", 80, "--height", 60, "--clearance", 0.3, "--max-unobserved", 0.2, "--seed", 4,
             "--out", out, "--workers", 1, "--no-progress")
     m = json.loads((out / "manifest.json").read_text())
@@ -124,7 +124,7 @@ def test_free_space_views_keep_their_promises(twin_without_test_poses, tmp_path)
     D = fv.pose_distance(T, T) + np.eye(len(T)) * 99
     assert D.min() > 0.01  # distinct views
     again = tmp_path / "again"
-    run_cli("render", "--scene", twin, "--poses", "free-space", "--frames", 16, "--sensor", "ideal",
+    run_main("render", "--scene", twin, "--poses", "free-space", "--frames", 16, "--sensor", "ideal",
             "--width", 80, "--height", 60, "--clearance", 0.3, "--seed", 4, "--out", again, "--workers", 1,
             "--no-progress")
     for p in poses:  # seeded: the same poses again

@@ -12,7 +12,7 @@ import pytest
 from simloc.format import read_depth_png
 from simloc.sensors.kinect_v1 import DEPTH_EFFECTS, KinectV1Params, nguyen_axial_sigma, simulate
 from simloc.sensors.synthetic import K_KINECT, box_on_wall, tilted_plane, wall
-from tests.conftest import run_cli
+from tests.conftest import run_main
 
 
 def only(*effects, **params) -> KinectV1Params:
@@ -97,7 +97,7 @@ def test_edge_ragged_prob_is_the_share_of_edge_neighbours_lost(prob):
 
 def test_min_and_max_depth_bound_the_written_depth(small_dataset, tmp_path):
     out = tmp_path / "deg"
-    run_cli("degrade", "--in", small_dataset, "--out", out, "--sensor", "kinect_v1", "--workers", 1,
+    run_main("degrade", "--in", small_dataset, "--out", out, "--sensor", "kinect_v1", "--workers", 1,
             "--sensor-param", "min_depth=1.3", "--sensor-param", "max_depth=2.2")
     inside = kept = 0
     for p in sorted((out / "seq-01").glob("*.depth.png"))[::8]:

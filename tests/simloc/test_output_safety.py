@@ -17,7 +17,7 @@ from simloc.errors import SimlocError
 from simloc.format import atomic_write_bytes
 from simloc.format.atomic import file_mode, link_or_copy
 from simloc.format.lock import FolderLockedError, acquire
-from tests.conftest import ROOT, run_cli
+from tests.conftest import ROOT, run_main
 from tests.simloc.test_render_cli import SMALL, file_bytes
 
 
@@ -62,13 +62,13 @@ def test_two_renders_started_together_one_wins_whole(tmp_path):
     assert "being written by pid" in loser or "exists and is not empty" in loser
     seed = json.loads((out / "manifest.json").read_text())["seed"]
     ref = tmp_path / "ref"
-    run_cli("render", *SMALL, "--out", ref, "--workers", 1, "--seed", seed)
+    run_main("render", *SMALL, "--out", ref, "--workers", 1, "--seed", seed)
     assert file_bytes(out) == file_bytes(ref)
 
 
 def test_shards_of_one_job_write_one_folder_at_the_same_time(tmp_path):
     full = tmp_path / "full"
-    run_cli("render", *SMALL, "--out", full, "--workers", 1)
+    run_main("render", *SMALL, "--out", full, "--workers", 1)
     out = tmp_path / "shared"
     procs = [subprocess.Popen([sys.executable, "-m", "simloc", "render", *map(str, SMALL), "--out", str(out),
                                "--workers", "1", "--shard", f"{i}/2"], cwd=ROOT, stdout=subprocess.PIPE,
@@ -79,7 +79,7 @@ def test_shards_of_one_job_write_one_folder_at_the_same_time(tmp_path):
     m = json.loads((out / "manifest.json").read_text())
     assert m["complete"] and m["rendered_sequences"] == [1, 2, 3]
     # a shard of another job (another seed) is refused, and so is a plain render over it
-    p = run_cli("render", *SMALL, "--out", out, "--shard", "1/2", "--seed", 9, check=False)
+    p = run_main("render", *SMALL, "--out", out, "--shard", "1/2", "--seed", 9, check=False)
     assert p.returncode == 2 and "different settings" in p.stderr and "seed" in p.stderr
 
 

@@ -27,7 +27,7 @@ def small_ref(tmp_path_factory) -> Path:
     """SMALL rendered once with one worker: the reference the byte-identity tests compare with, and
     a finished render for the tests that resume or replace one (they work on a copy)."""
     out = tmp_path_factory.mktemp("small") / "ref"
-    run_cli("render", *SMALL, "--out", out, "--workers", 1)
+    run_main("render", *SMALL, "--out", out, "--workers", 1)
     return out
 
 
@@ -126,7 +126,7 @@ def test_same_seed_same_bytes_whatever_workers(small_ref, tmp_path):
     # the default sensor is kinect_v1: its noise is part of what must be reproducible
     assert json.loads((small_ref / "manifest.json").read_text())["sensor"]["name"] == "kinect_v1"
     assert all(a[k] == b[k] for k in a)
-    run_cli("render", *SMALL, "--out", tmp_path / "c", "--workers", 1, "--seed", 1)
+    run_main("render", *SMALL, "--out", tmp_path / "c", "--workers", 1, "--seed", 1)
     c = file_bytes(tmp_path / "c")
     assert c["seq-01/frame-000005.pose.txt"] != a["seq-01/frame-000005.pose.txt"]
 
@@ -157,7 +157,7 @@ def test_shards_merge_by_copying_folders(small_ref, tmp_path):
     merged = tmp_path / "merged"
     for i in (1, 2):
         part = tmp_path / f"part{i}"
-        run_cli("render", *SMALL, "--out", part, "--workers", 1, "--shard", f"{i}/2")
+        run_main("render", *SMALL, "--out", part, "--workers", 1, "--shard", f"{i}/2")
         shutil.copytree(part, merged, dirs_exist_ok=True)
     assert byte_differences(merged, full) == []
 
@@ -215,7 +215,7 @@ def test_force_removes_only_what_the_manifest_lists(small_ref, tmp_path):
     (out / "seq-01" / "mydata.txt").write_text("mine too")
     (out / "seq-09").mkdir()
     (out / "seq-09" / "frame-000000.pose.txt").write_text("not listed: seq-09 is no sequence of this run")
-    run_cli("render", *SMALL, "--out", out, "--force", "--workers", 1, "--seed", 3)
+    run_main("render", *SMALL, "--out", out, "--force", "--workers", 1, "--seed", 3)
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "seq-01" / "mydata.txt").read_text() == "mine too"
     assert (out / "seq-09" / "frame-000000.pose.txt").is_file()
@@ -257,8 +257,8 @@ def test_7scenes_rig_colour_camera_sees_what_registration_predicts(tmp_path):
 
     args = ["--scene", "room", "--frames", 4, "--sequences", 2, "--test-sequences", 1,
             "--width", 160, "--height", 120, "--workers", 1, "--sensor", "ideal", "--no-progress"]
-    run_cli("render", *args, "--out", tmp_path / "reg", "--rig", "registered")
-    run_cli("render", *args, "--out", tmp_path / "7s", "--rig", "7scenes")
+    run_main("render", *args, "--out", tmp_path / "reg", "--rig", "registered")
+    run_main("render", *args, "--out", tmp_path / "7s", "--rig", "7scenes")
     rig = read_camera_json(tmp_path / "7s" / "camera.json")
     assert not rig.registered and rig.color.fx == pytest.approx(525 * 160 / 640)
     assert np.linalg.norm(np.asarray(rig.T_color_depth)[:3, 3]) == pytest.approx(0.0257, abs=1e-3)

@@ -16,7 +16,7 @@ from simloc.format import read_split
 from simloc.render.job import plan_sequences
 from simloc.render.sim7 import REAL_TOTAL, SIM7, sim7_frames
 from simloc.scene.library import resolve_scene
-from tests.conftest import ROOT, run_cli, run_main
+from tests.conftest import ROOT, run_main
 
 # the official splits (train / test sequence numbers) of the real scenes (docs/format.md)
 REAL_SPLITS = {
@@ -93,7 +93,7 @@ def test_sim7_frames_keep_the_real_proportions():
 
 def test_render_sim7_writes_the_real_folder_structure(tmp_path):
     out = tmp_path / "sim7"
-    run_cli("render", "--scene", "sim7", "--frames", 172, "--width", 64, "--height", 48, "--workers", 1,
+    run_main("render", "--scene", "sim7", "--frames", 172, "--width", 64, "--height", 48, "--workers", 1,
             "--out", out, "--no-progress")
     assert sorted(p.name for p in out.iterdir()) == sorted(REAL_SPLITS)
     for folder, scene, frames in SIM7:

@@ -8,12 +8,12 @@ import cv2
 import numpy as np
 import trimesh
 
-from tests.conftest import run_cli
+from tests.conftest import run_main
 
 
 def test_preview_writes_a_contact_sheet(tmp_path):
     out = tmp_path / "heads.png"
-    p = run_cli("preview", "--scene", "sim-heads", "--views", 2, "--width", 96, "--height", 72, "--out", out)
+    p = run_main("preview", "--scene", "sim-heads", "--views", 2, "--width", 96, "--height", 72, "--out", out)
     m = re.search(r"wrote .*heads\.png: 2 views of sim-heads \(depth in range: (\d+)%, (\d+)%\); 2 sequences, "
                   r"min clearance ([\d.]+) m", p.stdout)
     assert m, p.stdout
@@ -28,6 +28,6 @@ def test_preview_of_a_mesh_file(tmp_path):
     box = trimesh.creation.box(extents=[0.6, 0.6, 0.6])
     box.apply_translation([0, 0, 0.3])
     box.export(tmp_path / "cube.stl")
-    p = run_cli("preview", "--scene", tmp_path / "cube.stl", "--views", 1, "--width", 64, "--height", 48,
+    p = run_main("preview", "--scene", tmp_path / "cube.stl", "--views", 1, "--width", 64, "--height", 48,
                 "--out", tmp_path / "cube.png", "--camera-mode", "outside")
     assert "1 view of cube" in p.stdout and (tmp_path / "cube.png").is_file()

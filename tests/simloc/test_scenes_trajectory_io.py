@@ -20,7 +20,7 @@ from simloc.render.trajectory_io import (
     read_tum,
     write_tum,
 )
-from tests.conftest import run_cli, run_main
+from tests.conftest import run_main
 
 
 def _poses(n, rng, center=(0.0, 0.0, 0.3), radius=2.5):
@@ -104,7 +104,7 @@ def test_replay_renders_exactly_the_given_poses(tmp_path):
     for i, Ti in enumerate(T2):
         _write_real_7scenes_pose(seq / f"frame-{i:06d}.pose.txt", Ti)
     out = tmp_path / "out"
-    run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "a.txt", "--trajectory", seq,
+    run_main("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "a.txt", "--trajectory", seq,
             "--width", 64, "--height", 48, "--workers", 1, "--out", out, "--no-progress")
     given = [read_tum(tmp_path / "a.txt").T_world_cam, read_sevenscenes_sequence(seq).T_world_cam]
     for k, G in enumerate(given, 1):
@@ -191,7 +191,7 @@ def test_render_with_trajectory_align_writes_the_moved_poses(tmp_path):
     T[:, :3, 3] += [100.0, -50.0, 20.0]  # far from the scene
     write_tum(tmp_path / "far.txt", Trajectory(T))
     out = tmp_path / "out"
-    run_cli("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "far.txt", "--trajectory-align",
+    run_main("render", "--scene", tmp_path / "box.ply", "--trajectory", tmp_path / "far.txt", "--trajectory-align",
             "--width", 48, "--height", 36, "--workers", 1, "--out", out, "--no-progress")
     W = np.stack([read_pose(f) for f in sorted((out / "seq-01").glob("*.pose.txt"))])
     A = np.asarray(json.loads((out / "manifest.json").read_text())["trajectory_alignment"])

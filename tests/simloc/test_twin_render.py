@@ -34,7 +34,7 @@ def room_twin(small_dataset, tmp_path_factory):
 
 def test_twin_at_the_source_poses_reproduces_the_source_depth(small_dataset, room_twin, tmp_path):
     out = tmp_path / "replay"
-    run_cli("render", "--scene", room_twin, "--trajectory", small_dataset / "seq-01", "--sensor", "ideal",
+    run_main("render", "--scene", room_twin, "--trajectory", small_dataset / "seq-01", "--sensor", "ideal",
             "--width", 160, "--height", 120, "--out", out, "--workers", 1, "--no-progress")
     errs, covered, colour = [], [], []
     for pose in _frames(out, 1):
@@ -62,7 +62,7 @@ def test_twin_at_the_source_poses_reproduces_the_source_depth(small_dataset, roo
 def test_jittered_views_stay_in_bounds_and_in_free_space(small_dataset, room_twin, room_built, tmp_path):
     args = ["render", "--scene", room_twin, "--trajectory", small_dataset / "seq-01", "--sensor", "ideal",
             "--width", 160, "--height", 120, "--jitter", "0.2m,15deg", "--copies", 2, "--seed", 5, "--no-progress"]
-    run_cli(*args, "--out", tmp_path / "a", "--workers", 1)
+    run_main(*args, "--out", tmp_path / "a", "--workers", 1)
     m = json.loads((tmp_path / "a" / "manifest.json").read_text())
     assert m["train_sequences"] == [1, 2] and m["sequence_sources"]["2"] == {"sequence": 1, "copy": 1}
     assert m["jitter"]["max_translation_m"] == 0.2 and m["max_unobserved"] == 0.2

@@ -27,7 +27,7 @@ from fusionloc.experiments.study import (
 from fusionloc.experiments.study_results import dose_of, short_label
 from fusionloc.experiments.study_twin import TwinConditionError, read_twin
 from simloc.format import list_sequence_frames, read_camera_json, read_depth_png, read_pose, world_frame_of
-from tests.conftest import run_cli
+from tests.conftest import run_main
 
 WALL_X = 1.6  # the wall the twin lacks: x = +1.6 m
 TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "16", "--fusion-dim", "16",
@@ -54,7 +54,7 @@ def recording(tmp_path_factory):
     root = tmp_path_factory.mktemp("twin-study")
     _room().export(root / "room.ply")
     rec = root / "rec"
-    run_cli("render", "--scene", root / "room.ply", "--sensor", "kinect_v1", "--rig", "7scenes", "--frames", 16,
+    run_main("render", "--scene", root / "room.ply", "--sensor", "kinect_v1", "--rig", "7scenes", "--frames", 16,
             "--sequences", 2, "--test-sequences", 1, "--width", 80, "--height", 60, "--seed", 4, "--out", rec,
             "--workers", 1, "--no-progress")
     twin = root / "twin" / "room.ply"
