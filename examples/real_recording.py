@@ -229,7 +229,8 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
         link_or_copy(run / "best.pt", stop / "best.pt")  # training replaces them atomically: the links
         link_or_copy(run / "last.pt", stop / "last.pt")  # keep this stop's checkpoints
     train_s = time.time() - t0
-    ev = dict(data=str(data), split="test", device=args.device, workers=0, progress=not args.no_progress)
+    ev = dict(data=str(data), split="test", device=args.device, workers=0, progress=not args.no_progress,
+              figures=not args.no_figures)
     last = _evaluate(EvalConfig(checkpoint=str(stop / "last.pt"), out=str(stop / "eval_test_last"), **ev))
     if icp:
         best = _evaluate(EvalConfig(checkpoint=str(stop / "best.pt"), out=str(stop / "eval_test_icp"),
@@ -410,6 +411,14 @@ def _session(r: dict) -> str:
     return f" {r['session']} |" if r.get("session") is not None else ""
 
 
+def _share(meta: dict) -> str:
+    """', real+twin share 15/32' for a run whose real+twin variant mixed views into every batch."""
+    if "real+twin" not in (meta.get("variants") or []) or meta.get("extra_ratio") is None:
+        return ""
+    b = int(meta.get("batch_size") or 32)
+    return f", real+twin share {round(meta['extra_ratio'] * b)}/{b}"
+
+
 def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None) -> str:
     variants = list(dict.fromkeys(r["variant"] for r in summary))
     sess = " session |" if any(r.get("session") is not None for r in summary) else ""
@@ -425,12 +434,12 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
              "last.pt: the last epoch of that budget.", ""]
     sessions = meta.get("sessions") or {}
     if set(variants) - {"real"}:
-        views = "; ".join(f"session {k}: `{m.get('views')}` ({m.get('views_frames')} frames)"
+        views = "; ".join(f"session {k}: `{m.get('views')}` ({m.get('views_frames')} frames{_share(m)})"
                           for k, m in sessions.items() if m.get("views")) if sessions else \
-            f"`{meta.get('views')}` ({meta.get('views_frames')} frames)"
+            f"`{meta.get('views')}` ({meta.get('views_frames')} frames{_share(meta)})"
         lines += [f"Variants: {', '.join(variants)}. Views: {views}. "
-                  f"real+twin: a share {meta.get('extra_ratio')} of every batch are views; twin: views only; "
-                  f"twin-then-real: the twin run's last.pt after the budget's twin steps, then real frames.", ""]
+                  "real+twin: that share of every batch are views, the rest real frames; twin: views only; "
+                  "twin-then-real: the twin run's last.pt after the budget's twin steps, then real frames.", ""]
     if sessions:
         lines += [f"Sessions: {', '.join(sessions)} (the last column): each session's rows are its own runs "
                   "(twin, views and runs rebuilt), never pooled with another's; pairs are within a session.", ""]
@@ -819,6 +828,8 @@ def main(argv=None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-figures", action="store_true",
+                   help="each stop's evaluations write no figures (the run's results.png and curve.png are written)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
     try:

@@ -80,7 +80,8 @@ def check_seed(data: Path, model: str, seed: int, run: Path, args) -> dict:
         out = run / f"eval_epoch-{e:03d}"
         m = (read_metrics(out / "metrics.json") if (out / "metrics.json").is_file() else
              evaluate(EvalConfig(data=str(data), checkpoint=str(run / f"epoch-{e:03d}.pt"), split="test",
-                                 out=str(out), device=args.device, workers=0, progress=not args.no_progress)))
+                                 out=str(out), device=args.device, workers=0, progress=not args.no_progress,
+                                 figures=False)))  # one evaluation per epoch: its metrics, not its figures
         test[e] = {"median_translation_m": m["median_translation_m"], "median_rotation_deg": m["median_rotation_deg"],
                    "floor_m": m["baseline_mean_position_median_translation_m"]}
     picked = int(read_metrics_json(run / "best.json")["epoch"])

@@ -235,7 +235,7 @@ def cmd_eval(a) -> int:
     m = evaluate(EvalConfig(data=a.data, checkpoint=a.checkpoint, split=a.split, out=a.out,
                             device=a.device, batch_size=a.batch_size, workers=a.workers,
                             max_frames=a.max_frames, progress=not a.no_progress,
-                            refine=a.refine, map=a.map))
+                            refine=a.refine, map=a.map, figures=not a.no_figures))
     keys = ["frames", "median_translation_m", "median_rotation_deg", "mean_translation_m",
             "mean_rotation_deg", "within_5cm_5deg", "within_10cm_10deg", "within_25cm_25deg",
             "baseline_mean_position_median_translation_m", "checkpoint_kind",
@@ -383,6 +383,8 @@ def add_study_parser(sub, formatter_class) -> None:
     s.add_argument("--out", default="runs/study")
     s.add_argument("--degrade-workers", type=numeric(int, 0), default=2,
                    help="processes making each condition's dataset")
+    s.add_argument("--no-figures", action="store_true",
+                   help="the cells' evaluations write no figures (results.png is written anyway)")
     add_train_options(s, per_run=False)
     s.set_defaults(_run=cmd_study)
 
@@ -410,7 +412,7 @@ def cmd_study(a) -> int:
         path = study_module.run_study(a.data, models, conditions, base, seeds=a.seeds, out=a.out,
                                       workers_degrade=a.degrade_workers, labels=a.labels,
                                       reference=a.reference or "ideal", refine=a.refine, shard=a.shard,
-                                      twin=a.twin)
+                                      twin=a.twin, figures=not a.no_figures)
     if a.shard and study_module.parse_shard(a.shard)[1] > 1:
         print(f"shard {a.shard} done; when every shard is, run: fusionloc study --collect {a.out}")
         return 0
@@ -441,6 +443,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=numeric(int, 0), default=2)
     e.add_argument("--max-frames", type=numeric(int, 1), default=None)
     e.add_argument("--no-progress", action="store_true")
+    e.add_argument("--no-figures", action="store_true",
+                   help="write metrics.json and predictions.csv only, not the three PNG figures (for sweeps)")
     e.add_argument("--refine", choices=["icp"], default=None,
                    help="refine each pose by point-to-plane ICP of the frame's depth against --map")
     e.add_argument("--map", default=None, metavar="MAP.ply",

@@ -46,6 +46,7 @@ class EvalConfig:
     progress: bool = True
     refine: str | None = None  # "icp": refine each pose against a map (fusionloc.evaluation.refine)
     map: str | None = None  # the map for --refine (mesh or point cloud); None: built from training frames
+    figures: bool = True  # error_cdf.png, trajectory_top.png, errors_along.png (about 0.7 s of matplotlib)
 
 
 def dataset_info(root: Path) -> dict:
@@ -165,6 +166,8 @@ def _evaluate_into(out: Path, cfg: EvalConfig, ckpt: dict, model, device, dcfg, 
     })
     with naming_path(out / "metrics.json"):
         atomic_write_json(out / "metrics.json", metrics)
+    if not cfg.figures:
+        return metrics
     title = f"{ckpt['model']} on {metrics['dataset']['scene']} ({cfg.split})"
     with naming_path(out, "write the figures into"):
         plot_error_cdf(res["t_err_m"], res["r_err_deg"], out / "error_cdf.png", title)

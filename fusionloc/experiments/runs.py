@@ -31,9 +31,10 @@ def check_models(models: list[str], flag: str = "--models") -> None:
 
 
 def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str | Path,
-                       eval_workers: int | None = None, eval_last: bool = True) -> dict:
+                       eval_workers: int | None = None, eval_last: bool = True, figures: bool = True) -> dict:
     """Train `model` on `data` into `run` (resuming), evaluate best.pt (and with eval_last
-    last.pt, into eval_test_last) on every test frame; returns best.pt's metrics.
+    last.pt, into eval_test_last) on every test frame, with the evaluation's figures unless
+    `figures` is False; returns best.pt's metrics.
 
     base.max_val_frames limits validation during training only.
     """
@@ -61,6 +62,6 @@ def train_and_evaluate(data: str | Path, model: str, base: TrainConfig, run: str
     if eval_last:
         evaluate(EvalConfig(data=str(data), checkpoint=str(run / "last.pt"), split="test",
                             out=str(run / "eval_test_last"), device=base.device, workers=workers,
-                            progress=base.progress))
+                            progress=base.progress, figures=figures))
     return evaluate(EvalConfig(data=str(data), checkpoint=str(run / "best.pt"), split="test", out=str(ev),
-                               device=base.device, workers=workers, progress=base.progress))
+                               device=base.device, workers=workers, progress=base.progress, figures=figures))

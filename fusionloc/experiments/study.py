@@ -253,9 +253,10 @@ def check_sources(src: Path, conds: list[DepthCondition], twin: str | Path | Non
 def run_study(data: str | Path, models: list[str], conditions: list[str], base: TrainConfig, seeds: int = 1,
               out: str | Path = "runs/study", workers_degrade: int = 2, labels: str = "exact",
               reference: str | None = "ideal", refine: str | None = None, shard: str | None = None,
-              twin: str | Path | None = None) -> Path:
+              twin: str | Path | None = None, figures: bool = True) -> Path:
     """Run (or continue) a study, or with `shard` 'I/N' its I-th share of the cells; returns the
-    path of results.csv (written when the study is not sharded; see `collect_study`).
+    path of results.csv (written when the study is not sharded; see `collect_study`). `figures`
+    False: the cells' evaluations write no figures (the study's results.png is written anyway).
 
     twin: a digital twin of `data` (fusionloc.experiments.study_twin): the source of `twin:...`
     conditions' depth and, with `refine`, the map every condition's ICP aligns to."""
@@ -317,7 +318,7 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
             except FolderLockedError as e:  # another process runs this cell: leave it to that one
                 log.warning("%s: skipped, %s", run.relative_to(out), str(e).split(": ", 1)[-1].split(";")[0])
                 continue
-            _run_cell(out, run, ds, model, base, seed, cond, lab, valid, refine, icp_map, extra)
+            _run_cell(out, run, ds, model, base, seed, cond, lab, valid, refine, icp_map, extra, figures)
         if n_shard == 1:
             write_results(out, collect_rows(out), conditions, models, [lab.label for lab in labs], reference)
     if n_shard == 1:
@@ -327,12 +328,12 @@ def run_study(data: str | Path, models: list[str], conditions: list[str], base: 
 
 def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, seed: int, cond: DepthCondition,
               lab: LabelCondition, valid: float, refine: str | None, icp_map: Path | None,
-              extra: dict | None = None) -> None:
+              extra: dict | None = None, figures: bool = True) -> None:
     """Train and evaluate one (condition, labels, model, seed) cell into `run` (a finished one is
     skipped by train_and_evaluate); writes row.json."""
     cfg = copy.deepcopy(base)
     cfg.seed = base.seed + seed
-    metrics = train_and_evaluate(ds, model, cfg, run)
+    metrics = train_and_evaluate(ds, model, cfg, run, figures=figures)
     row = {"model": model, "depth": cond.label, "labels": lab.label, "seed": cfg.seed,
            **{k: metrics[k] for k in METRIC_KEYS}, "valid_depth": valid,
            "mean_position_baseline_m": metrics.get("baseline_mean_position_median_translation_m"),
@@ -345,7 +346,8 @@ def _run_cell(out: Path, run: Path, ds: Path, model: str, base: TrainConfig, see
         else:
             refined = evaluate(EvalConfig(data=str(ds), checkpoint=str(run / "best.pt"), split="test",
                                           out=str(ev), device=base.device, workers=base.workers,
-                                          progress=base.progress, refine=refine, map=str(icp_map)))
+                                          progress=base.progress, refine=refine, map=str(icp_map),
+                                          figures=figures))
         row.update({k: refined[k] for k in REFINED_KEYS})
     atomic_write_json(run / "row.json", row)
 

@@ -125,6 +125,11 @@ def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
     assert len(rows) == 12 and rows[0]["frame"] == "seq-03/frame-000000"
     for png in ("error_cdf.png", "trajectory_top.png", "errors_along.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    bare = tmp_path / "bare"  # --no-figures: the same metrics and predictions, no PNG
+    assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),
+                 "--out", str(bare), "--workers", "0", "--no-progress", "--no-figures"]) == 0
+    assert sorted(p.name for p in bare.iterdir()) == ["metrics.json", "predictions.csv"]
+    assert (bare / "predictions.csv").read_text() == (out / "predictions.csv").read_text()
     capsys.readouterr()
     stem = scene / "seq-03" / "frame-000005"
     assert main(["predict", "--checkpoint", str(run / "best.pt"), "--color",

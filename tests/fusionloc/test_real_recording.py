@@ -45,7 +45,7 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
     data = write_box_dataset(tmp_path / "box", frames=40, seed=3)
     out = tmp_path / "run"
     argv = ["--data", str(data), "--out", str(out), "--models", "pointnet_pose", "--seeds", "0,1",
-            "--curve", "0.01,0.02", "--budgets", "0.02", "--icp-budgets", "", "--no-progress"]
+            "--curve", "0.01,0.02", "--budgets", "0.02", "--icp-budgets", "", "--no-progress", "--no-figures"]
     assert rec.main(argv) == 0
     rows = json.loads((out / "curve.json").read_text())["rows"]
     per_epoch = json.loads((out / "curve.json").read_text())["meta"]["steps_per_epoch"]
@@ -58,6 +58,7 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
         assert int(best["epoch"]) + 1 == r["best_epoch"] <= r["epochs"]
         assert best["validation"]["method"] == "spread_blocks"
         for sub, kind in (("eval_test_last", "last"), ("eval_test", "best")):
+            assert not list((stop / sub).glob("*.png"))  # --no-figures: each stop's metrics, no figures
             m = json.loads((stop / sub / "metrics.json").read_text())
             assert m["split"] == "test" and m["median_translation_m"] == r[f"{kind}_median_translation_m"]
     # the tables: mean and interval over the seeds of the rows at the budget
@@ -66,7 +67,7 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
     m, h, n = mean_ci([r["best_median_translation_m"] for r in rows if r["epochs"] == 5])
     assert (rec1["best_median_translation_m"], rec1["best_median_translation_m_ci95"], n) == (m, h, 2)
     assert "| pointnet_pose | 0.02x" in (out / "results.md").read_text()
-    assert (out / "curve.png").stat().st_size > 0 and (out / "results.png").stat().st_size > 0
+    assert (out / "curve.png").stat().st_size > 0 and (out / "results.png").stat().st_size > 0  # the run's own
     # a rerun: every stop is finished, nothing is trained or evaluated again
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")}
     assert rec.main(argv) == 0

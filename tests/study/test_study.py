@@ -15,7 +15,8 @@ from fusionloc.experiments.study import StudyError, parse_condition
 
 TINY = ["--backbone", "resnet18", "--pretrained", "none", "--feat-dim", "32", "--fusion-dim", "32",
         "--point-net", "small", "--points", "128", "--image-size", "32", "--batch-size", "8", "--workers", "0",
-        "--lr", "1e-3", "--epochs", "1", "--max-train-frames", "24", "--max-val-frames", "8", "--no-progress"]
+        "--lr", "1e-3", "--epochs", "1", "--max-train-frames", "24", "--max-val-frames", "8", "--no-progress",
+        "--no-figures"]
 
 
 def test_condition_list_splits_on_sensor_names():
@@ -85,6 +86,7 @@ def test_miniature_study_writes_every_cell_and_resumes(small_dataset, tmp_path):
     # the degraded dataset was made once, from the ideal depth, with the effect switched off
     manifest = (out / "datasets" / "kinect_v1@2_shadows=off" / "manifest.json").read_text()
     assert '"shadows"' in manifest
+    assert not list((out / "runs").rglob("*.png"))  # --no-figures: the cells draw none, results.png is drawn
     # `ideal` on a dataset rendered ideal is that dataset: no copy is made, its cells train on it
     assert not (out / "datasets" / "ideal").exists()
     cfg = json.loads((out / "runs" / "ideal" / "pointnet_pose" / "seed0" / "config.json").read_text())

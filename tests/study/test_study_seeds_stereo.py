@@ -28,7 +28,7 @@ def walks(tmp_path_factory):
 def test_two_seeds_and_stereo_end_to_end(walks, tmp_path):
     out = tmp_path / "study"
     args = ["study", "--data", str(walks), "--models", "pointnet_pose", "--depth", "ideal,stereo",
-            "--seeds", "2", "--out", str(out), *TINY]
+            "--seeds", "2", "--out", str(out), *[a for a in TINY if a != "--no-figures"]]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(args) == 0
@@ -40,6 +40,9 @@ def test_two_seeds_and_stereo_end_to_end(walks, tmp_path):
         assert a != b  # the two seeds are two trainings
     valid = {r["depth"]: float(r["valid_depth"]) for r in rows}
     assert 0 < valid["stereo"] < valid["ideal"]  # stereo loses texture-less and occluded pixels
+    for r in rows:  # without --no-figures every cell's evaluation draws its three figures
+        ev = out / r["run"] / "eval_test"
+        assert all((ev / f).stat().st_size > 0 for f in ("error_cdf.png", "trajectory_top.png", "errors_along.png"))
     md = (out / "results.md").read_text()
     first = md.split("## median translation error (m), labels exact")[1].split("Difference")[0]
     assert first.count("(n=2)") == 2 and "±" in first  # each cell: mean ± 95 % CI over 2 seeds
