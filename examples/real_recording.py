@@ -581,10 +581,10 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     panels = [("best_median_translation_m", "best.pt median translation (m)", summary)]
     if icp:
         panels.append(("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", icp))
-    widths = [max(5.5, 0.9 * len(recs) + 1.5) for _, _, recs in panels]
-    fig, axes = plt.subplots(1, len(panels), figsize=(sum(widths), 4.6), squeeze=False,
-                             gridspec_kw={"width_ratios": widths})
-    for ax, (key, title, recs) in zip(axes[0], panels):
+    # one panel per row, as wide as its bars need: side by side, a few sessions made the figure too wide to read
+    width = max(7.5, 0.62 * max(len(recs) for _, _, recs in panels) + 1.8)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
+    for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
@@ -612,7 +612,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
         ax.set_xticks(range(len(recs)), labels, fontsize=7)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)
-    fig.suptitle(f"best.pt (selected on held-out training frames) on the test split, {rows[-1]['test_frames']} frames; "
+    fig.suptitle(f"best.pt (selected on held-out training frames) on the test split, {rows[-1]['test_frames']} frames\n"
                  "bar: mean over seeds, whiskers: 95 % interval (Student t), dots: one seed each; "
                  "budget: multiple of the demo's steps (optimisation steps); s: session", fontsize=9)
     fig.tight_layout()
