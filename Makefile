@@ -33,9 +33,12 @@ render: $(STAMP)
 # The default suite, in TEST_JOBS parallel pytest-xdist processes (auto: one per core; TEST_JOBS=0
 # runs it in this process). pytest's own exit status passes through: failures, and a run that
 # collected no test (exit 5), fail the target.
+# PYTHONDONTWRITEBYTECODE is cleared for the run: with it set (as on some CI images) every worker and
+# every command a test starts compiles the project from source and pytest rewrites every test
+# module again (3 s of each worker's 13 s collection); the caches go to the ignored __pycache__/.
 TEST_JOBS ?= auto
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow
