@@ -423,16 +423,19 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
     variants = list(dict.fromkeys(r["variant"] for r in summary))
     sess = " session |" if any(r.get("session") is not None for r in summary) else ""
     dash = "---|" if sess else ""
+    sessions = meta.get("sessions") or {}
+    per_epoch = ("; ".join(f"session {k}: " + ", ".join(f"{v} {n}" for v, n in _per_epoch(m).items())
+                           for k, m in sessions.items()) if sessions else
+                 ", ".join(f"{k} {v}" for k, v in _per_epoch(meta).items()))
     lines = ["# A real recording: real only, with its twin's views, then ICP against its twin", "",
              f"Data: `{meta['data']}` (train: {meta['train_frames']} frames after the held-out validation "
              f"blocks; test: {meta['test_frames']} frames). Budget: multiples of the demo's {demo_steps()} "
-             f"optimisation steps (batch {meta['batch_size']}; steps per epoch: "
-             + ", ".join(f"{k} {v}" for k, v in _per_epoch(meta).items()) + "). "
+             f"optimisation steps (batch {meta['batch_size']}; steps per epoch: {per_epoch}; a budget is "
+             "whole epochs, so a variant may take a few steps more than the multiple, as its row says). "
              "Each cell: mean ± half-width of the 95 % interval (Student t) over the seeds (n in the last "
              "column; no interval with one seed). best.pt: selected on the held-out training frames "
              "(spread blocks of the real training split, for every variant) among the epochs of that budget; "
              "last.pt: the last epoch of that budget.", ""]
-    sessions = meta.get("sessions") or {}
     if set(variants) - {"real"}:
         views = "; ".join(f"session {k}: `{m.get('views')}` ({m.get('views_frames')} frames{_share(m)})"
                           for k, m in sessions.items() if m.get("views")) if sessions else \
@@ -441,8 +444,9 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
                   "real+twin: that share of every batch are views, the rest real frames; twin: views only; "
                   "twin-then-real: the twin run's last.pt after the budget's twin steps, then real frames.", ""]
     if sessions:
-        lines += [f"Sessions: {', '.join(sessions)} (the last column): each session's rows are its own runs "
-                  "(twin, views and runs rebuilt), never pooled with another's; pairs are within a session.", ""]
+        lines += [f"Sessions: {', '.join(sessions)} (the last column): each session's rows are summarised on "
+                  "their own, never pooled with another's, and pairs are within a session (the docs page says "
+                  "which twin, views and runs each session used).", ""]
     lines += [f"Floor (always answering the mean training position): median {meta['floor_m']:.3f} m.", ""]
     for ckpt in ("best", "last"):
         lines += [f"## {ckpt}.pt on the test split", "",
@@ -582,7 +586,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     if icp:
         panels.append(("best_refined_within_5cm_5deg", "share within 5 cm / 5 deg after ICP", icp))
     # one panel per row, as wide as its bars need: side by side, a few sessions made the figure too wide to read
-    width = max(7.5, 0.62 * max(len(recs) for _, _, recs in panels) + 1.8)
+    width = max(7.5, 0.75 * max(len(recs) for _, _, recs in panels) + 1.8)
     fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
