@@ -20,7 +20,8 @@ DEPTH_INVALID = 65535  # invalid value in simloc's depth PNGs (real 7-Scenes als
 def encode_depth_mm(depth_m: np.ndarray) -> np.ndarray:
     """float32 metres (0 = invalid) -> uint16 millimetres, invalid = 65535."""
     f32 = np.float32
-    mm = np.multiply(np.asarray(depth_m, dtype=np.float32), f32(DEPTH_SCALE))
+    with np.errstate(over="ignore"):  # depths past float32's range become inf, then invalid (below)
+        mm = np.multiply(np.asarray(depth_m, dtype=np.float32), f32(DEPTH_SCALE))
     mm += f32(0.5)  # round half up (values are positive); in place, each step rounded as before
     np.minimum(mm, f32(DEPTH_INVALID), out=mm)  # 65535 mm and more (inf too) -> invalid
     np.copyto(mm, f32(DEPTH_INVALID), where=~(mm >= f32(1.0)))  # under 1 mm, and NaN -> invalid

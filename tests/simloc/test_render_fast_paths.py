@@ -27,7 +27,8 @@ def pyrender_depth(buf, h, w, znear, zfar):
 
 def encode_depth_mm_plain(depth_m):
     d = np.asarray(depth_m, dtype=np.float32)
-    mm = d * np.float32(1000.0) + np.float32(0.5)
+    with np.errstate(over="ignore"):  # float32's largest values overflow to inf: invalid, as in the product
+        mm = d * np.float32(1000.0) + np.float32(0.5)
     valid = (mm >= 1.0) & (mm < 65535)
     return np.where(valid, mm, 65535).astype(np.uint16)
 
@@ -130,7 +131,8 @@ def test_inverse_depth_is_the_masked_divide():
     z = (rng.random((60, 80)) * 5).astype(np.float32)
     z[rng.random(z.shape) < 0.3] = 0.0
     z[0, :4] = [np.float32(-0.0), np.finfo(np.float32).tiny, 1e-45, np.finfo(np.float32).max]
-    ref = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=z > 0)
+    with np.errstate(over="ignore"):  # 1 / 1e-45 is inf in float32, as in the product
+        ref = np.divide(np.float32(1.0), z, out=np.zeros_like(z), where=z > 0)
     assert _inverse_depth(z).tobytes() == ref.tobytes()
 
 
