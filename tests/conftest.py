@@ -138,12 +138,13 @@ def run_cli(*args, check=True, timeout=600, env=None):
 
 
 def run_main(*args, check=True, env=None):
-    """`simloc ARGS` through the CLI's own `main` in this process, for commands that are refused
-    or only print (a fresh interpreter costs about a second of imports each): returns a
-    CompletedProcess with its exit status and what it printed. argparse's usage errors exit 2
-    as they would from the console. The environment is restored afterwards (OpenMP settings and
-    the like), except the OpenGL platform once OpenGL is imported: that choice is made once per
-    process, and simloc checks that the variable still names it."""
+    """`simloc ARGS` through the CLI's own `main` in this process, for commands a test needs only
+    the result of: a refusal, a print, the render that makes its data (a fresh interpreter costs
+    about 1.5 s of imports each). Returns a CompletedProcess with its exit status and what it
+    printed; argparse's usage errors exit 2 as they would from the console. The environment is
+    restored afterwards (OpenMP settings and the like), except the OpenGL platform once OpenGL is
+    imported: that choice is made once per process, and simloc checks that the variable still
+    names it."""
     import contextlib
     import io
 

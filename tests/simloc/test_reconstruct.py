@@ -27,7 +27,7 @@ from simloc.format import (
     write_color_png,
 )
 from simloc.geometry import invert_rigid
-from tests.conftest import ROOT, realdata, run_cli
+from tests.conftest import ROOT, realdata, run_cli, run_main
 
 # kapture's 7-Scenes rig / ACE's datasets/setup_7scenes.py (LIRIS Kinect calibration), depth -> colour
 PUBLISHED_D_TO_RGB = np.array([
@@ -274,47 +274,29 @@ def _one_line_error(p, *words):
         assert w in lines[0], lines[0]
 
 
-class _Exit:
-    def __init__(self, returncode: int, stderr: str):
-        self.returncode, self.stderr = returncode, stderr
-
-
-def _in_process(capsys, *args) -> _Exit:
-    """`simloc ARGS` through the CLI's own main in this process (what a refusal before any fusion
-    needs: no Open3D, no OpenMP settings left in this process's environment)."""
-    from simloc.commands.cli import main
-
-    capsys.readouterr()
-    try:
-        code = main([str(a) for a in args])
-    except SystemExit as e:  # argparse's usage errors
-        code = e.code
-    return _Exit(code, capsys.readouterr().err)
-
-
-def test_bad_inputs_are_refused_in_one_line(tmp_path, capsys):
+def test_bad_inputs_are_refused_in_one_line(tmp_path):
     root = write_box_dataset(tmp_path / "box", train_sequences=1, test_sequences=1, frames=3, width=40, height=30)
     out = tmp_path / "t.ply"
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", tmp_path / "nope", "--out", out), "nope")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", tmp_path / "t.obj"), ".ply")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out, "--voxel-size", -1),
+    _one_line_error(run_main("reconstruct", "--data", tmp_path / "nope", "--out", out, check=False), "nope")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", tmp_path / "t.obj", check=False), ".ply")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, "--voxel-size", -1, check=False),
                     "--voxel-size")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out, "--every", 0), "--every")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out, "--trunc", 0.01), "--trunc")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, "--every", 0, check=False), "--every")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, "--trunc", 0.01, check=False), "--trunc")
     # an existing output is kept unless --force
     out.write_bytes(b"keep")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out), "--force")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, check=False), "--force")
     assert out.read_bytes() == b"keep"
     out.unlink()
     # a pose that is not rigid
     pose = root / "seq-01" / "frame-000001.pose.txt"
     good = pose.read_text()
     pose.write_text(good.replace("\t", " ").replace(" \n", "\n").replace("1.0000000000e+00", "2.0", 1))
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out), "frame-000001.pose.txt")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, check=False), "frame-000001.pose.txt")
     pose.write_text(good)
     # no frames in the split
     (root / "TrainSplit.txt").write_text("sequence7\n")
-    _one_line_error(_in_process(capsys, "reconstruct", "--data", root, "--out", out), "seq-07")
+    _one_line_error(run_main("reconstruct", "--data", root, "--out", out, check=False), "seq-07")
     (root / "TrainSplit.txt").write_text("sequence1\n")
     # every depth pixel invalid (fusion runs, and with it Open3D: in its own process)
     from simloc.format import write_depth_png
