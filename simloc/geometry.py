@@ -81,25 +81,39 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0), roll: float
     The image's down axis (+y) is as close as possible to -up; `roll` (radians) turns the
     camera about its optical axis afterwards.
     """
-    eye = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - eye
-    n = np.linalg.norm(z)
-    if n < 1e-9:
+    return look_at_many(np.asarray(eye, dtype=np.float64)[None], np.asarray(target, dtype=np.float64)[None], up,
+                        np.array([roll], dtype=np.float64))[0]
+
+
+def look_at_many(eyes: np.ndarray, targets: np.ndarray, up=(0.0, 0.0, 1.0), rolls=None) -> np.ndarray:
+    """(N, 4, 4) look_at poses for (N, 3) eyes and targets and (N,) rolls (radians, default 0).
+
+    Every pose gets the float operations that one look_at call gives it, in the same order (cross
+    products and norms per row, the roll as one 3 x 3 product per rolled pose), so a trajectory
+    planned with it is bit for bit the one planned pose by pose, at a fraction of the time (a
+    1000-frame sequence: numpy's cross on 3-vectors costs about 70 us a call).
+    """
+    eye = np.asarray(eyes, dtype=np.float64)
+    z = np.asarray(targets, dtype=np.float64) - eye
+    n = np.linalg.norm(z, axis=1)
+    if np.any(n < 1e-9):
         raise ValueError("look_at: eye and target coincide")
-    z = z / n
-    up = np.asarray(up, dtype=np.float64)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:  # looking straight up or down: pick any horizontal x
-        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
-    x /= np.linalg.norm(x)
+    z = z / n[:, None]
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    vertical = np.linalg.norm(x, axis=1) < 1e-6  # looking straight up or down: pick any horizontal x
+    if vertical.any():
+        x[vertical] = np.cross(z[vertical], np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x, axis=1)[:, None]
     y = np.cross(z, x)
-    R = np.stack([x, y, z], axis=1)
-    if roll:
-        c, s = np.cos(roll), np.sin(roll)
-        R = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = eye
+    R = np.stack([x, y, z], axis=2)
+    if rolls is not None:
+        for i in np.flatnonzero(np.asarray(rolls)):
+            c, s = np.cos(rolls[i]), np.sin(rolls[i])
+            R[i] = R[i] @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    T = np.zeros((len(eye), 4, 4))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = eye
+    T[:, 3, 3] = 1.0
     return T
 
 

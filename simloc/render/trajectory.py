@@ -16,7 +16,7 @@ from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 
 from simloc.errors import ParameterError, SimlocError
-from simloc.geometry import look_at
+from simloc.geometry import look_at_many
 from simloc.scene.build import BuiltScene
 from simloc.scene.spec import CameraSpec
 
@@ -181,7 +181,7 @@ def plan_sequence(scene: BuiltScene, seq_index: int, n_sequences: int, n_frames:
     az = np.arctan2(direction[:, 1], direction[:, 0]) + yaw
     el = np.clip(np.arcsin(np.clip(direction[:, 2], -1, 1)) + pitch, np.radians(-60), np.radians(45))
     d2 = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
-    return np.stack([look_at(p[i], p[i] + d2[i], roll=roll[i]) for i in range(n_frames)])
+    return look_at_many(p, p + d2, rolls=roll)
 
 
 def motion_stats(T_world_cam: np.ndarray, fps: float = 30.0) -> dict:

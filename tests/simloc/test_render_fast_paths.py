@@ -1,13 +1,13 @@
 """The render path's optimised steps give the same bits as the plain code they replaced
 (kept here as references): depth read-back, flags from alpha, RGB from RGBA, depth to
-millimetres, colour noise look-up. The bytes of whole renders are pinned by
+millimetres, colour noise look-up, the camera poses of a planned trajectory. The bytes of whole renders are pinned by
 test_render_cli.py (workers, resume, shards) and by benchmarks/render.py's before/after runs."""
 
 import numpy as np
 import pytest
 
 from simloc.format import encode_depth_mm
-from simloc.geometry import look_at
+from simloc.geometry import look_at, look_at_many
 from simloc.scene.build import alpha_to_flags
 from simloc.sensors import color_camera
 
@@ -31,6 +31,44 @@ def encode_depth_mm_plain(depth_m):
         mm = d * np.float32(1000.0) + np.float32(0.5)
     valid = (mm >= 1.0) & (mm < 65535)
     return np.where(valid, mm, 65535).astype(np.uint16)
+
+
+def look_at_plain(eye, target, up=(0.0, 0.0, 1.0), roll=0.0):
+    """simloc.geometry.look_at as it was written for one pose (before look_at_many)."""
+    eye = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - eye
+    z = z / np.linalg.norm(z)
+    up = np.asarray(up, dtype=np.float64)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    if roll:
+        c, s = np.cos(roll), np.sin(roll)
+        R = R @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = eye
+    return T
+
+
+def test_look_at_many_is_look_at_pose_by_pose_bit_for_bit():
+    """Trajectories are planned with look_at_many; their pose files must stay what the per-pose
+    loop wrote: random eyes and directions of all lengths, rolls (some exactly 0), straight up
+    and down, another up vector."""
+    rng = np.random.default_rng(11)
+    n = 4000
+    eyes = rng.normal(size=(n, 3)) * rng.uniform(0.1, 20.0, (n, 1))
+    d = rng.normal(size=(n, 3)) * rng.uniform(1e-3, 5.0, (n, 1))
+    d[:20, :2] = 0.0  # vertical views take the other horizontal axis
+    rolls = np.where(rng.random(n) < 0.3, 0.0, rng.normal(0.0, 0.2, n))
+    for up in ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)):
+        T = look_at_many(eyes, eyes + d, up=up, rolls=rolls)
+        ref = np.stack([look_at_plain(e, e + v, up=up, roll=r) for e, v, r in zip(eyes, d, rolls)])
+        assert T.tobytes() == ref.tobytes()
+        assert look_at(eyes[0], eyes[0] + d[0], up=up, roll=rolls[0]).tobytes() == ref[0].tobytes()
 
 
 def depth_buffers(rng):
