@@ -10,6 +10,9 @@ the sensor models read back per pixel.
 
 from __future__ import annotations
 
+import hashlib
+import pickle
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -205,14 +208,70 @@ def _bake_light(points: np.ndarray, normals: np.ndarray, spec: SceneSpec) -> np.
     return np.clip(light, 0.0, 1.0)
 
 
+BUILD_CACHE = 2  # built scenes a process keeps (scene_cache_key -> BuiltScene), most recent last
+_BUILT: OrderedDict[str, BuiltScene] = OrderedDict()
+
+
 def build_scene(spec: SceneSpec, texel_scale: float = 1.0, grid_pitch: float = 0.05) -> BuiltScene:
     """Build the render mesh, texture atlas and free-space grid of a scene.
 
-    texel_scale multiplies every material's texel density (previews use < 1).
+    texel_scale multiplies every material's texel density (previews use < 1). A process keeps the
+    last BUILD_CACHE scenes it built, keyed by what the build reads (scene_cache_key: the spec and
+    the loaded meshes, so an edited scene or mesh file builds again), and hands the same BuiltScene
+    to every caller; its arrays are read-only so that no caller can change another's scene.
     """
     items = (_room_parts(spec) if spec.room else []) + _object_parts(spec)
     if not items:
         raise SimlocError(f"{spec.source}: the scene contains no geometry")
+    key = scene_cache_key(spec, items, texel_scale, grid_pitch)
+    built = _BUILT.get(key)
+    if built is None:
+        built = _freeze(_build(spec, items, texel_scale, grid_pitch))
+        _BUILT[key] = built
+        while len(_BUILT) > BUILD_CACHE:
+            _BUILT.popitem(last=False)
+    _BUILT.move_to_end(key)
+    return built
+
+
+def scene_cache_key(spec: SceneSpec, items, texel_scale: float, grid_pitch: float) -> str:
+    """A digest of everything build_scene reads: the spec (pickled: its dataclasses hold only plain
+    values) and each part's mesh, role, solid, own colours, material name and transform."""
+    h = hashlib.sha256(pickle.dumps((spec, float(texel_scale), float(grid_pitch)), protocol=4))
+    for part, mat, T in items:
+        app = part.appearance
+        solid = part.solid
+        fields = [part.mesh.vertices, part.mesh.faces, part.role, mat, T,
+                  None if solid is None else (solid.kind, solid.center, solid.half),
+                  None if app is None else (app.corner_colors, app.corner_uv, app.image)]
+        for f in fields:
+            if isinstance(f, tuple):
+                for g in f:
+                    _digest(h, g)
+            else:
+                _digest(h, f)
+    return h.hexdigest()
+
+
+def _digest(h, value) -> None:
+    if isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.data)
+    else:
+        h.update(repr(value).encode())
+    h.update(b"|")
+
+
+def _freeze(built: BuiltScene) -> BuiltScene:
+    g = built.geometry
+    for a in (g.positions, g.indices, g.uv, g.colors, g.atlas, g.face_part, built.free.clearance, built.free.origin):
+        if isinstance(a, np.ndarray):
+            a.setflags(write=False)
+    return built
+
+
+def _build(spec: SceneSpec, items, texel_scale: float, grid_pitch: float) -> BuiltScene:
     corners = np.concatenate([trimesh.transform_points(trimesh.bounds.corners(p.mesh.bounds), T) for p, _, T in items])
     check_scene_extent(corners.min(0), corners.max(0), spec.source, grid_pitch, pad=0.5)  # before subdividing
     mat_names = list(spec.materials)
