@@ -340,8 +340,9 @@ def build_surface_sample(built, seed: int, n: int = 20000) -> np.ndarray:
 
 
 def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[dict, dict]:
-    """{sequence: (N, 4, 4)} views over the twin's free space and the planner's counts (in one spawned
-    render process: this process never opens GL)."""
+    """{sequence: (N, 4, 4)} views over the twin's free space and the planner's counts. The planner
+    renders where the frames will: in this process with one worker (run_chunks renders there), else
+    in one spawned render process, so that a process whose workers render never opens GL itself."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
@@ -355,14 +356,17 @@ def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[di
         recorded=recorded, K_check=K, check_size=size, surface=surface,
         free_origin=built.free.origin, free_pitch=built.free.pitch, free_clearance=built.free.clearance,
         progress=cfg.progress)
-    saved = os.environ.get("LP_NUM_THREADS")
-    os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread, as in the render workers
-    try:
-        with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-            T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
-    finally:
-        if saved is None:
-            os.environ.pop("LP_NUM_THREADS", None)
+    if (cfg.workers or os.cpu_count() or 1) == 1:
+        T, counts = _plan_free_space(built.geometry, req, cfg.gl)
+    else:
+        saved = os.environ.get("LP_NUM_THREADS")
+        os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread, as in the render workers
+        try:
+            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+                T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
+        finally:
+            if saved is None:
+                os.environ.pop("LP_NUM_THREADS", None)
     seqs = free_views.split_sequences(T)
     return {k: t for k, t in enumerate(seqs, 1)}, counts
 

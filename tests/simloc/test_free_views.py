@@ -124,10 +124,12 @@ def test_free_space_views_keep_their_promises(twin_without_test_poses, tmp_path)
     D = fv.pose_distance(T, T) + np.eye(len(T)) * 99
     assert D.min() > 0.01  # distinct views
     again = tmp_path / "again"
+    # with two workers the planner runs in a spawned render process (with one, in this one); the 16
+    # frames are one chunk, so they still render here
     run_main("render", "--scene", twin, "--poses", "free-space", "--frames", 16, "--sensor", "ideal",
-            "--width", 80, "--height", 60, "--clearance", 0.3, "--seed", 4, "--out", again, "--workers", 1,
+            "--width", 80, "--height", 60, "--clearance", 0.3, "--seed", 4, "--out", again, "--workers", 2,
             "--no-progress")
-    for p in poses:  # seeded: the same poses again
+    for p in poses:  # seeded: the same poses again, wherever they were planned
         np.testing.assert_array_equal(read_pose(p), read_pose(again / "seq-01" / p.name))
 
 
