@@ -361,22 +361,44 @@ print("ok")
 @pytest.mark.parametrize("busy,given,expected", [(1.2, {}, "PASSIVE"), (0.1, {}, None),
                                                  (1.2, {"GOMP_SPINCOUNT": "5"}, None),
                                                  (0.1, {"OMP_WAIT_POLICY": "ACTIVE"}, "ACTIVE")])
-def test_idle_openmp_threads_sleep_only_when_other_processes_keep_a_core_busy(busy, given, expected):
+def test_idle_openmp_threads_sleep_only_when_other_processes_keep_a_core_busy(busy, given, expected, monkeypatch):
     """simloc reconstruct's wait policy: PASSIVE when other processes keep >= BUSY_CORES cores busy as
     Open3D loads (spinning threads collapsed fusion there), OpenMP's default otherwise; a user's
-    OMP_WAIT_POLICY or GOMP_SPINCOUNT is never touched."""
-    code = f"""
+    OMP_WAIT_POLICY or GOMP_SPINCOUNT is never touched. (The decision, in this process, with OpenMP
+    taken as not loaded yet; the next test runs it where it is not.)"""
+    import simloc.dataset.reconstruct as r
+
+    for k in r.OMP_VARIABLES:
+        monkeypatch.delenv(k, raising=False)
+    for k, v in given.items():
+        monkeypatch.setenv(k, v)
+    monkeypatch.setattr(r, "busy_cores", lambda: busy)
+    monkeypatch.setattr(r, "_gomp_loaded", lambda: False)
+    r.import_open3d()
+    assert os.environ.get("OMP_WAIT_POLICY") == expected
+    assert {k: os.environ[k] for k in given} == given
+
+
+def test_the_wait_policy_is_in_the_environment_before_openmp_loads():
+    """In a fresh process: libgomp is not loaded before Open3D, PASSIVE is set under load, and once
+    libgomp has loaded (it reads its settings then) a later call changes nothing."""
+    code = """
 import os
 import simloc.dataset.reconstruct as r
-r.busy_cores = lambda: {busy}
+assert not r._gomp_loaded()
+r.busy_cores = lambda: 1.2
 r.import_open3d()
-print(os.environ.get("OMP_WAIT_POLICY"))
+assert r._gomp_loaded()
+first = os.environ.get("OMP_WAIT_POLICY")
+del os.environ["OMP_WAIT_POLICY"]
+r.import_open3d()
+print(first, os.environ.get("OMP_WAIT_POLICY"))
 """
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                       env={**env, **given, "PYTHONPATH": str(ROOT)})
+                       env={**env, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 0, p.stderr
-    assert p.stdout.strip().splitlines()[-1] == str(expected)
+    assert p.stdout.strip().splitlines()[-1] == "PASSIVE None"
 
 
 def test_busy_cores_sees_a_busy_loop():

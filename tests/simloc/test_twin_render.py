@@ -18,7 +18,7 @@ from simloc.render import twin
 from simloc.render.trajectory_io import Replay, Trajectory
 from simloc.scene.build import FreeSpace
 from simloc.sensors.base import FLAG_UNOBSERVED
-from tests.conftest import run_cli, run_main
+from tests.conftest import run_main
 
 
 def _frames(root, seq):
@@ -83,7 +83,7 @@ def test_jittered_views_stay_in_bounds_and_in_free_space(small_dataset, room_twi
         assert room_built.free.clearance_at(moved[seq]).min() > 0.05
     assert np.median(np.linalg.norm(moved[1] - moved[2], axis=1)) > 0.05  # two different copies
     # same seed, same poses, whatever the number of workers
-    run_cli(*args, "--out", tmp_path / "b", "--workers", 2)
+    run_main(*args, "--out", tmp_path / "b", "--workers", 2)
     for p in _frames(tmp_path / "a", 2):
         assert p.read_bytes() == (tmp_path / "b" / "seq-02" / p.name).read_bytes()
 
