@@ -17,7 +17,7 @@ from PIL import Image
 from simloc.errors import SimlocError
 from simloc.render.trajectory import plan_sequence
 from simloc.scene.build import build_scene
-from simloc.scene.library import resolve_scene
+from simloc.scene.library import resolve_scene, scenes_dir
 from simloc.scene.meshes import MeshFileError, load_mesh_file, scene_from_mesh_file
 from tests.conftest import ROOT, run_main
 
@@ -209,3 +209,34 @@ def test_shared_textures_take_one_atlas_chart_and_degenerate_files_fail(tmp_path
     (tmp_path / "flat.obj").write_text("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n")
     with pytest.raises(MeshFileError, match=r"flat\.obj: every triangle of the file has zero area"):
         load_mesh_file(tmp_path / "flat.obj")
+
+
+def test_a_process_builds_a_scene_once_and_again_when_its_files_change(meshes, tmp_path):
+    """build_scene hands every caller of the same scene the same, read-only BuiltScene, and builds
+    again when what it reads changed: the same mesh path rewritten, an edited scene file."""
+    import shutil
+
+    from simloc.scene import build
+
+    ply = tmp_path / "box.ply"
+    shutil.copy(meshes / "box.ply", ply)
+    first = build_scene(resolve_scene(str(ply)), grid_pitch=0.1)
+    assert build_scene(resolve_scene(str(ply)), grid_pitch=0.1) is first
+    for a in (first.geometry.positions, first.geometry.atlas, first.free.clearance):
+        with pytest.raises(ValueError, match="read-only"):
+            a.flat[0] = 0
+    moved = trimesh.load(ply, process=False)
+    moved.apply_translation([0.5, 0.0, 0.0])
+    moved.export(ply)  # same path, other vertices
+    again = build_scene(resolve_scene(str(ply)), grid_pitch=0.1)
+    assert again is not first
+    np.testing.assert_allclose(again.bounds - first.bounds, [[0.5, 0, 0], [0.5, 0, 0]], atol=1e-5)
+    assert build_scene(resolve_scene(str(ply)), grid_pitch=0.2) is not again  # other settings
+
+    toml = tmp_path / "room.toml"
+    toml.write_text((scenes_dir() / "room.toml").read_text())
+    a = build_scene(resolve_scene(str(toml)))
+    toml.write_text(toml.read_text().replace("color = [0.82, 0.80, 0.74]", "color = [0.20, 0.80, 0.74]", 1))
+    b = build_scene(resolve_scene(str(toml)))
+    assert b is not a and not np.array_equal(a.geometry.atlas, b.geometry.atlas)
+    assert len(build._BUILT) <= build.BUILD_CACHE
