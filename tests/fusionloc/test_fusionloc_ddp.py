@@ -26,16 +26,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _run_two(scene: Path, out: Path, tmp: Path, timeout: float = 240) -> list[dict]:
+def _run_two(scene: Path, jobs: list[Path], tmp: Path, timeout: float = 240) -> list[list[dict]]:
+    """Two ranks that run every job (a run folder) in turn; per job, [rank 0's result, rank 1's]."""
     port = _free_port()
     procs = []
     for rank in (0, 1):
         env = {**os.environ, "RANK": str(rank), "LOCAL_RANK": str(rank), "WORLD_SIZE": "2",
                "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1",
                "PYTHONPATH": str(ROOT), "FUSIONLOC_DIST_TIMEOUT_S": "120"}
-        procs.append(subprocess.Popen(
-            [sys.executable, str(WORKER), str(scene), str(out), str(tmp / f"rank{rank}.json")],
-            env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+        args = [str(a) for k, out in enumerate(jobs) for a in (out, tmp / f"job{k}-rank{rank}.json")]
+        procs.append(subprocess.Popen([sys.executable, str(WORKER), str(scene), *args],
+                                      env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     for p in procs:
         try:
             _, err = p.communicate(timeout=timeout)
@@ -44,7 +45,7 @@ def _run_two(scene: Path, out: Path, tmp: Path, timeout: float = 240) -> list[di
                 q.kill()
             pytest.fail("a rank hung")
         assert p.returncode == 0, err[-3000:]
-    return [json.loads((tmp / f"rank{r}.json").read_text()) for r in (0, 1)]
+    return [[json.loads((tmp / f"job{k}-rank{r}.json").read_text()) for r in (0, 1)] for k in range(len(jobs))]
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +55,20 @@ def small_scene(tmp_path_factory):
     return write_box_dataset(tmp_path_factory.mktemp("ddp") / "box", frames=7, seed=5)
 
 
-def test_ddp_ranks_train_agree_and_validate_sharded(small_scene, tmp_path):
-    out = tmp_path / "run"
-    r0, r1 = _run_two(small_scene, out, tmp_path)
+@pytest.fixture(scope="module")
+def ddp_runs(small_scene, tmp_path_factory):
+    """One pair of ranks: first a run folder that already holds a run (refused), then a training."""
+    tmp = tmp_path_factory.mktemp("ddp-runs")
+    old = tmp / "old"
+    old.mkdir()
+    (old / "best.pt").write_bytes(b"x")
+    refused, trained = _run_two(small_scene, [old, tmp / "run"], tmp)
+    return {"refused": refused, "trained": trained, "run": tmp / "run"}
+
+
+def test_ddp_ranks_train_agree_and_validate_sharded(ddp_runs):
+    out = ddp_runs["run"]
+    r0, r1 = ddp_runs["trained"]
     assert "error" not in r0 and "error" not in r1, (r0, r1)
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["world_size"] == 2 and cfg["train_frames"] == 8 and cfg["val_frames"] == 2
@@ -74,14 +86,15 @@ def test_ddp_ranks_train_agree_and_validate_sharded(small_scene, tmp_path):
     assert ck["loss_state"]["beta"].item() == pytest.approx(r0["beta"], abs=1e-7)
 
 
-@pytest.mark.parametrize("case", ["run_files", pytest.param("not_a_folder", marks=pytest.mark.slow)])
-def test_ddp_every_rank_refuses_a_bad_run_folder(small_scene, tmp_path, case):
-    out = tmp_path / "old"
-    if case == "run_files":
-        out.mkdir()
-        (out / "best.pt").write_bytes(b"x")
-    else:
-        out.write_text("a file")
-    r0, r1 = _run_two(small_scene, out, tmp_path, timeout=120)
-    expected = "already holds a run (best.pt)" if case == "run_files" else "is not a folder"
+def test_ddp_every_rank_refuses_a_folder_that_holds_a_run(ddp_runs):
+    r0, r1 = ddp_runs["refused"]
+    expected = "already holds a run (best.pt)"
     assert expected in r0.get("error", "") and expected in r1.get("error", ""), (r0, r1)
+
+
+@pytest.mark.slow
+def test_ddp_every_rank_refuses_a_file_as_run_folder(small_scene, tmp_path):
+    out = tmp_path / "old"
+    out.write_text("a file")
+    [(r0, r1)] = _run_two(small_scene, [out], tmp_path, timeout=120)
+    assert "is not a folder" in r0.get("error", "") and "is not a folder" in r1.get("error", ""), (r0, r1)
