@@ -88,8 +88,10 @@ LOAD_SETTINGS = {  # name -> environment changes (None: remove the variable)
     "OMP_WAIT_POLICY=PASSIVE": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None},
     "simloc (nothing set)": {"OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None},
     "OMP_NUM_THREADS=1": {"OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": None, "GOMP_SPINCOUNT": None},
+    "PASSIVE, OMP_NUM_THREADS=3": {"OMP_NUM_THREADS": "3", "OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None},
+    "PASSIVE, OMP_NUM_THREADS=4": {"OMP_NUM_THREADS": "4", "OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": None},
 }
-LOAD_KEYS = dict(zip(("default", "passive", "simloc", "threads1"), LOAD_SETTINGS))
+LOAD_KEYS = dict(zip(("default", "passive", "simloc", "threads1", "passive3", "passive4"), LOAD_SETTINGS))
 
 
 def _hog() -> subprocess.Popen:

@@ -120,7 +120,7 @@ def test_layout_is_7scenes(small_dataset):
 
 
 def test_same_seed_same_bytes_whatever_workers(small_ref, tmp_path):
-    run_cli("render", *SMALL, "--out", tmp_path / "b", "--workers", 2)
+    run_main("render", *SMALL, "--out", tmp_path / "b", "--workers", 2)
     a, b = file_bytes(small_ref), file_bytes(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) > 100
     # the default sensor is kinect_v1: its noise is part of what must be reproducible
@@ -146,7 +146,7 @@ def test_resume_after_kill_at_random_frame_gives_identical_bytes(small_ref, tmp_
     p.wait()
     n_before = len(list(out.glob("seq-*/*.pose.txt")))
     assert 0 < n_before < 60, f"kill at {kill_at} landed after {n_before} frames"
-    r = run_cli("render", *SMALL, "--out", out, "--workers", 2, "--resume")
+    r = run_main("render", *SMALL, "--out", out, "--workers", 2, "--resume")
     assert "already there" in r.stdout
     assert byte_differences(out, ref) == []
     assert not list(out.rglob("*.tmp"))
