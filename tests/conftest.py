@@ -203,6 +203,19 @@ def shared_folder(tmp_path_factory, name: str, make) -> Path:
     return path
 
 
+# a small kinect_v1 render of room, for the byte-identity, resume and shard tests
+SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,
+         "--width", 96, "--height", 72, "--no-progress"]
+
+
+@pytest.fixture(scope="session")
+def small_ref(tmp_path_factory):
+    """SMALL rendered once with one worker: the reference the byte-identity tests compare with, and
+    a finished render for the tests that resume or replace one (they work on a copy)."""
+    return shared_folder(tmp_path_factory, "small-ref", lambda out: run_main("render", *SMALL, "--out", out,
+                                                                            "--workers", 1))
+
+
 @pytest.fixture(scope="session")
 def small_dataset(tmp_path_factory):
     """A small rendered room dataset: 3 sequences x 40 frames at 160x120, ideal sensor."""

@@ -17,8 +17,8 @@ from simloc.errors import SimlocError
 from simloc.format import atomic_write_bytes
 from simloc.format.atomic import file_mode, link_or_copy
 from simloc.format.lock import FolderLockedError, acquire
-from tests.conftest import ROOT, run_main
-from tests.simloc.test_render_cli import SMALL, file_bytes
+from tests.conftest import ROOT, SMALL, run_main
+from tests.simloc.test_render_cli import file_bytes
 
 
 def test_lock_refuses_a_second_writer_naming_the_holder(tmp_path):
@@ -66,9 +66,8 @@ def test_two_renders_started_together_one_wins_whole(tmp_path):
     assert file_bytes(out) == file_bytes(ref)
 
 
-def test_shards_of_one_job_write_one_folder_at_the_same_time(tmp_path):
-    full = tmp_path / "full"
-    run_main("render", *SMALL, "--out", full, "--workers", 1)
+def test_shards_of_one_job_write_one_folder_at_the_same_time(small_ref, tmp_path):
+    full = small_ref
     out = tmp_path / "shared"
     procs = [subprocess.Popen([sys.executable, "-m", "simloc", "render", *map(str, SMALL), "--out", str(out),
                                "--workers", "1", "--shard", f"{i}/2"], cwd=ROOT, stdout=subprocess.PIPE,

@@ -16,19 +16,7 @@ import pytest
 
 from simloc.format import read_camera_json, read_depth_png, read_pose, read_split
 from simloc.geometry import rigidity_error
-from tests.conftest import ROOT, run_cli, run_main
-
-SMALL = ["--scene", "room", "--frames", 60, "--sequences", 3, "--test-sequences", 1,
-         "--width", 96, "--height", 72, "--no-progress"]
-
-
-@pytest.fixture(scope="module")
-def small_ref(tmp_path_factory) -> Path:
-    """SMALL rendered once with one worker: the reference the byte-identity tests compare with, and
-    a finished render for the tests that resume or replace one (they work on a copy)."""
-    out = tmp_path_factory.mktemp("small") / "ref"
-    run_main("render", *SMALL, "--out", out, "--workers", 1)
-    return out
+from tests.conftest import ROOT, SMALL, run_cli, run_main
 
 
 def _copy_of(ref: Path, dst: Path) -> Path:
