@@ -222,7 +222,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--parts", default="integrate,e2e,render", help="which measurements, comma-separated")
     ap.add_argument("--load-settings", default="default,passive,simloc",
-                    help="--parts load: which of default,passive,simloc to measure")
+                    help="--parts load: which of default,passive,simloc,threads1,passive3,passive4 to measure")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--child-e2e", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
