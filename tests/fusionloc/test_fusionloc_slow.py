@@ -73,10 +73,11 @@ def test_torchrun_two_cpu_processes(tmp_path):
 
     ck = load_checkpoint(run / "last.pt", expect_model="fusionloc")
     assert not any(k.startswith("module.") for k in ck["state_dict"])  # plain, not DDP-wrapped
-    # 24 training frames (2 sequences of 16 less their held-out blocks and gaps), 2 processes
-    # x batch 4 -> 12 per process, 3 steps per epoch per process
-    assert cfg["train_frames"] == 24
-    assert ck["optimizer"]["state"][0]["step"].item() == 6
+    # 20 training frames (2 sequences of 16 less their spread held-out blocks and the gaps around
+    # them), 2 processes -> 10 per process; batch 4 with the partial last batch dropped (10 >= 2 x 4)
+    # -> 2 steps per epoch per process
+    assert cfg["train_frames"] == 20
+    assert ck["optimizer"]["state"][0]["step"].item() == 4
 
 
 @pytest.mark.slow
