@@ -74,21 +74,27 @@ def run_chunks(work: Callable, tasks: list, size: Callable[[object], int], worke
             if close is not None:
                 close()
         return workers
-    saved = {k: os.environ.get(k) for k in env or {}}
-    for k, v in (env or {}).items():
-        os.environ.setdefault(k, v)
-    try:
-        with mp.get_context("spawn").Pool(workers, initializer=init, initargs=initargs) as pool:
-            for t, r in zip(tasks, pool.imap(work, tasks)):
-                if results is not None:
-                    results.append(r)
-                if bar is not None:
-                    bar.update(size(t))
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
+    with env_defaults(env), mp.get_context("spawn").Pool(workers, initializer=init, initargs=initargs) as pool:
+        for t, r in zip(tasks, pool.imap(work, tasks)):
+            if results is not None:
+                results.append(r)
+            if bar is not None:
+                bar.update(size(t))
     return workers
+
+
+@contextlib.contextmanager
+def env_defaults(env: dict | None):
+    """Set the variables of `env` that are not set already (for the processes started meanwhile);
+    afterwards remove the ones this set."""
+    added = [k for k in env or {} if k not in os.environ]
+    for k in added:
+        os.environ[k] = env[k]
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
 
 
 def clear_listed(out: Path, what: str) -> None:

@@ -21,7 +21,14 @@ from pathlib import Path
 import numpy as np
 
 import simloc
-from simloc.dataset.runner import clear_listed, folder_entries, open_output, plan_chunks, run_chunks
+from simloc.dataset.runner import (
+    clear_listed,
+    env_defaults,
+    folder_entries,
+    open_output,
+    plan_chunks,
+    run_chunks,
+)
 from simloc.dataset.writer import frame_complete, write_frame
 from simloc.errors import SimlocError
 from simloc.format import (
@@ -339,6 +346,14 @@ def build_surface_sample(built, seed: int, n: int = 20000) -> np.ndarray:
     return np.asarray(trimesh.sample.sample_surface(built.collision, n, seed=int(seed % 2**32))[0])
 
 
+WORKER_ENV = {"LP_NUM_THREADS": "1"}  # one llvmpipe thread per render process
+
+
+def render_workers(cfg: RenderConfig) -> int:
+    """The render processes asked for (--workers, default one per core); one renders in this process."""
+    return cfg.workers or os.cpu_count() or 1
+
+
 def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[dict, dict]:
     """{sequence: (N, 4, 4)} views over the twin's free space and the planner's counts. The planner
     renders where the frames will: in this process with one worker (run_chunks renders there), else
@@ -356,17 +371,11 @@ def free_space_poses(cfg: RenderConfig, spec, built, rig: CameraRig) -> tuple[di
         recorded=recorded, K_check=K, check_size=size, surface=surface,
         free_origin=built.free.origin, free_pitch=built.free.pitch, free_clearance=built.free.clearance,
         progress=cfg.progress)
-    if (cfg.workers or os.cpu_count() or 1) == 1:
+    if render_workers(cfg) == 1:
         T, counts = _plan_free_space(built.geometry, req, cfg.gl)
     else:
-        saved = os.environ.get("LP_NUM_THREADS")
-        os.environ.setdefault("LP_NUM_THREADS", "1")  # one llvmpipe thread, as in the render workers
-        try:
-            with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-                T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
-        finally:
-            if saved is None:
-                os.environ.pop("LP_NUM_THREADS", None)
+        with env_defaults(WORKER_ENV), ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
+            T, counts = pool.submit(_plan_free_space, built.geometry, req, cfg.gl).result()
     seqs = free_views.split_sequences(T)
     return {k: t for k, t in enumerate(seqs, 1)}, counts
 
@@ -621,9 +630,8 @@ def _render_into(job, cfg: RenderConfig, spec, plans, mine, identity, rig, repla
     results: list = []
     bar = show_progress(total=total, unit="frame", desc=f"render {spec.name}", disable=not cfg.progress or total == 0)
     try:
-        workers = run_chunks(_render_chunk, tasks, lambda t: len(t[2]), cfg.workers or os.cpu_count() or 1,
-                             _worker_init, initargs, bar=bar, close=_close_worker,
-                             env={"LP_NUM_THREADS": "1"},  # one llvmpipe thread per worker process
+        workers = run_chunks(_render_chunk, tasks, lambda t: len(t[2]), render_workers(cfg),
+                             _worker_init, initargs, bar=bar, close=_close_worker, env=WORKER_ENV,
                              results=results)
     finally:
         bar.close()

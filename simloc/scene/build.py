@@ -239,17 +239,11 @@ def scene_cache_key(spec: SceneSpec, items, texel_scale: float, grid_pitch: floa
     values) and each part's mesh, role, solid, own colours, material name and transform."""
     h = hashlib.sha256(pickle.dumps((spec, float(texel_scale), float(grid_pitch)), protocol=4))
     for part, mat, T in items:
-        app = part.appearance
-        solid = part.solid
-        fields = [part.mesh.vertices, part.mesh.faces, part.role, mat, T,
-                  None if solid is None else (solid.kind, solid.center, solid.half),
-                  None if app is None else (app.corner_colors, app.corner_uv, app.image)]
-        for f in fields:
-            if isinstance(f, tuple):
-                for g in f:
-                    _digest(h, g)
-            else:
-                _digest(h, f)
+        solid, app = part.solid, part.appearance
+        for f in (part.mesh.vertices, part.mesh.faces, part.role, mat, T,
+                  *((None,) if solid is None else (solid.kind, solid.center, solid.half)),
+                  *((None,) if app is None else (app.corner_colors, app.corner_uv, app.image))):
+            _digest(h, f)
     return h.hexdigest()
 
 

@@ -394,7 +394,9 @@ del os.environ["OMP_WAIT_POLICY"]
 r.import_open3d()
 print(first, os.environ.get("OMP_WAIT_POLICY"))
 """
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    from simloc.dataset.reconstruct import OMP_VARIABLES
+
+    env = {k: v for k, v in os.environ.items() if k not in OMP_VARIABLES}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
                        env={**env, "PYTHONPATH": str(ROOT)})
     assert p.returncode == 0, p.stderr
