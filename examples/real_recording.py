@@ -28,6 +28,11 @@ What it runs (docs/real-recording.md has what it measured on 7-Scenes `redkitche
      then the real frames for the rest (`--init`); the steps of both phases add up to the budget.
    Every variant is evaluated on the same real test split, and the tables add the change of each
    variant against real only, paired by seed, with its interval.
+4. `--lr-schedule cosine` lets the learning rate fall from the recipe's 1e-3 to 0 over each run
+   (torch's CosineAnnealingLR over the run's epochs) instead of keeping it constant. Its stops
+   would then sit at different points of one schedule, so a cosine run has one stop: `--budgets`
+   (and `--curve` for the curve model's seeds) name the same single budget, and a run folder
+   trained with the other schedule is refused. The rows and tables say which schedule ran.
 
 Writes OUT/curve.{csv,json,png} (every stop of every run), OUT/results.{md,csv,json,png}
 (mean and 95 % interval over the seeds per variant, model and budget; OUT/paired.csv the paired
@@ -107,7 +112,22 @@ def base_config(args, seed: int) -> TrainConfig:
     cfg = demo_train_config(DemoConfig(seed=seed, device=args.device, workers=0,
                                        progress=not args.no_progress, train_frames=args.max_train_frames))
     cfg.max_val_frames = None
+    cfg.lr_schedule = getattr(args, "lr_schedule", "constant")
     return cfg
+
+
+def check_schedule(run: Path, schedule: str) -> None:
+    """A run folder resumes only with the schedule it was trained with."""
+    conf = run / "config.json"
+    if not conf.is_file():
+        return
+    try:
+        had = json.loads(conf.read_text()).get("lr_schedule", "constant")
+    except (OSError, json.JSONDecodeError) as e:
+        raise FusionlocError(f"{conf}: unreadable ({e}); delete {run} to run it again") from None
+    if had != schedule:
+        raise FusionlocError(f"{conf}: lr_schedule is {had!r}, but this command asks for --lr-schedule {schedule}; "
+                             "give another --out (one schedule per run folder)")
 
 
 def steps_per_epoch(data: Path, cfg: TrainConfig) -> tuple[int, int]:
@@ -238,6 +258,7 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
     else:
         best = _evaluate(EvalConfig(checkpoint=str(stop / "best.pt"), out=str(stop / "eval_test"), **ev))
     row = {"model": model, "variant": arm.variant, "seed": seed, "multiple": multiple, "epochs": epochs,
+           "lr_schedule": getattr(args, "lr_schedule", "constant"),
            "steps": steps, "steps_before": steps_before, "steps_per_epoch": per_epoch,
            "init": str(init) if init is not None else None, "best_epoch": best["epoch"],
            "floor_mean_position_m": best["baseline_mean_position_median_translation_m"],
@@ -419,6 +440,18 @@ def _share(meta: dict) -> str:
     return f", real+twin share {round(meta['extra_ratio'] * b)}/{b}"
 
 
+def _schedules(meta: dict) -> str:
+    """Which learning-rate schedule each session's runs used (constant before the option existed)."""
+    text = {"constant": "Adam at 1e-3 throughout", "cosine": "Adam from 1e-3 falling to 0 over each run (cosine)"}
+    sessions = meta.get("sessions") or {"": meta}
+    by = {}
+    for k, m in sessions.items():
+        by.setdefault(m.get("lr_schedule", "constant"), []).append(k)
+    if len(by) == 1:
+        return f"Learning rate: {text[next(iter(by))]}."
+    return "Learning rate: " + "; ".join(f"{text[k]} (session {', '.join(v)})" for k, v in by.items()) + "."
+
+
 def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None) -> str:
     variants = list(dict.fromkeys(r["variant"] for r in summary))
     sess = " session |" if any(r.get("session") is not None for r in summary) else ""
@@ -435,7 +468,7 @@ def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None)
              "Each cell: mean ± half-width of the 95 % interval (Student t) over the seeds (n in the last "
              "column; no interval with one seed). best.pt: selected on the held-out training frames "
              "(spread blocks of the real training split, for every variant) among the epochs of that budget; "
-             "last.pt: the last epoch of that budget.", ""]
+             "last.pt: the last epoch of that budget. " + _schedules(meta), ""]
     if set(variants) - {"real"}:
         views = "; ".join(f"session {k}: `{m.get('views')}` ({m.get('views_frames')} frames{_share(m)})"
                           for k, m in sessions.items() if m.get("views")) if sessions else \
@@ -761,13 +794,28 @@ class Plan:
 
 def _stop(plan: Plan, variant: str, model: str, seed: int, multiple: float, epochs: int, **kw) -> dict:
     arm = plan.arms[variant]
-    row = run_stop(plan.data, model, seed, kw.pop("run", None) or run_dir(plan.out, variant, model, seed),
-                   multiple, epochs, arm.per_epoch, plan.icp(multiple), plan.twin, plan.args, arm=arm, **kw)
+    run = kw.pop("run", None) or run_dir(plan.out, variant, model, seed)
+    check_schedule(run, plan.args.lr_schedule)
+    row = run_stop(plan.data, model, seed, run, multiple, epochs, arm.per_epoch, plan.icp(multiple), plan.twin,
+                   plan.args, arm=arm, **kw)
     want = round(multiple * demo_steps())
     if row["steps"] != want and not row.get("cached"):
         log.warning("%s %s seed %d: %d steps at %gx, not %d (whole epochs of %d steps)", variant, model, seed,
                     row["steps"], multiple, want, arm.per_epoch)
     return row
+
+
+def check_one_stop(plan: Plan, jobs: list[tuple[str, str, int]]) -> None:
+    """A decaying schedule ends at its run's last epoch: every run of `jobs` (and the twin phase of
+    twin-then-real) must have a single stop."""
+    runs = set(jobs) | {("twin", m, s) for v, m, s in jobs if v == "twin-then-real"}
+    for variant, model, seed in sorted(runs):
+        ladder = plan.budgets if variant == "twin-then-real" else plan.ladder(variant, model, seed)
+        if len(ladder) > 1:
+            raise SystemExit(f"--lr-schedule {plan.args.lr_schedule}: one budget per run (the rate reaches 0 at "
+                             f"the run's end), but {variant} {model} seed {seed} would stop at "
+                             f"{', '.join(f'{b:g}x' for b in ladder)}; give --budgets and --curve one and the "
+                             "same budget")
 
 
 def run_job(plan: Plan, variant: str, model: str, seed: int, upto: float = math.inf) -> list[dict]:
@@ -829,6 +877,8 @@ def main(argv=None) -> int:
     p.add_argument("--session", default=None, help="--publish: the label of OUT's rows")
     p.add_argument("--published-session", default=None,
                    help="--publish: the session of DIR's rows that carry none (tables published before sessions)")
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+                   help="cosine: the rate falls to 0 over each run, one budget a run (see 4. above)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
@@ -868,10 +918,12 @@ def _main(args) -> int:
     torch.set_num_threads(args.threads)
     twin = make_twin(data, out) if args.twin is None and icp_budgets else (Path(args.twin) if args.twin else None)
     meta = {"data": str(data), "batch_size": 32, "demo_steps": demo_steps(), "threads": args.threads,
-            "variants": variants, **info}
+            "variants": variants, "lr_schedule": args.lr_schedule, **info}
     plan = Plan(data, out, arms, budgets, curve, curve_seeds, icp_budgets, twin, args, meta)
     jobs = [(v, m, s) for s in seeds for v in variants for m in models] if args.order != "model" else \
         [(v, m, s) for v in variants for m in models for s in seeds]
+    if args.lr_schedule != "constant":
+        check_one_stop(plan, jobs)
     if args.collect:
         write_outputs(out, budgets, meta)
         if args.publish:

@@ -4,6 +4,7 @@ rerun trains nothing, and that the tables are the seeds' statistics of the evalu
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import json
 import sys
@@ -73,6 +74,28 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
     assert rec.main(argv) == 0
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")} == stamps
 
+
+
+def test_a_cosine_run_has_one_stop_whose_rate_reaches_zero_and_keeps_its_schedule(rec, tmp_path, capsys):
+    data = write_box_dataset(tmp_path / "box", frames=40, seed=3)
+    out = tmp_path / "run"
+    argv = ["--data", str(data), "--out", str(out), "--models", "pointnet_pose", "--seeds", "0",
+            "--icp-budgets", "", "--no-progress", "--no-figures"]
+    with pytest.raises(SystemExit, match="one budget per run.*0.01x, 0.02x"):  # stops would sit mid-schedule
+        rec.main(argv + ["--curve", "0.01,0.02", "--budgets", "0.02", "--lr-schedule", "cosine"])
+    assert not (out / "runs").exists()  # refused before anything trained
+    assert rec.main(argv + ["--curve", "0.02", "--budgets", "0.02", "--lr-schedule", "cosine"]) == 0
+    (row,) = json.loads((out / "curve.json").read_text())["rows"]
+    run = out / "runs" / "pointnet_pose" / "seed0"
+    assert row["lr_schedule"] == "cosine" and json.loads((run / "config.json").read_text())["lr_schedule"] == "cosine"
+    with open(run / "metrics.csv") as f:
+        lr = [float(r["lr"]) for r in csv.DictReader(f)]
+    assert len(lr) == row["epochs"] and all(b < a for a, b in zip(lr, lr[1:]))  # falls every epoch
+    assert lr[0] < 1e-3 and lr[-1] == pytest.approx(0.0, abs=1e-12)  # from the recipe's 1e-3 to 0 at the stop
+    assert "falling to 0 over each run (cosine)" in (out / "results.md").read_text()
+    # the same folder with the constant schedule: refused, naming the run's config
+    assert rec.main(argv + ["--curve", "0.02", "--budgets", "0.03"]) == 2
+    assert f"{run / 'config.json'}: lr_schedule is 'cosine'" in capsys.readouterr().err
 
 def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
     sel = _load("selection_check")
