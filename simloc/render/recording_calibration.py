@@ -266,6 +266,12 @@ def build_hole_map(twin: Path, fused: list[FrameRef], rig, work: Path, cfg: Reco
 
 # ---------------------------------------------------------------- control
 
+def _added(alone: list[float], through: list[float]) -> list[float]:
+    """The spread (mm) a step adds in quadrature, per bin: sqrt(through^2 - alone^2), >= 0."""
+    return [float(np.sqrt(max(b**2 - a**2, 0.0))) if np.isfinite(a) and np.isfinite(b) else float("nan")
+            for a, b in zip(alone, through)]
+
+
 def synthetic_control(twin: Path, fused: list[FrameRef], measured: list[FrameRef], rig, work: Path,
                       cfg: RecordingCalibrationConfig) -> dict:
     """The default model against a twin of its own renders (see the module docstring)."""
@@ -289,9 +295,9 @@ def synthetic_control(twin: Path, fused: list[FrameRef], measured: list[FrameRef
     s_through, _ = measure(through, None, cfg.seed)
     # hole-mask IoU of the model's frames against the model run on the second twin, as real is compared
     s_iou, _ = measure(through, KinectV1Params(), cfg.seed, variogram=False, against=[f.depth for f in through])
-    added = [float(np.sqrt(max(b**2 - a**2, 0.0))) if np.isfinite(a) and np.isfinite(b) else float("nan")
-             for a, b in zip(s_truth["sd_mm"], s_through["sd_mm"])]
-    return {"frames": len(truth), "truth": s_truth, "through_twin": s_through, "added_sd_mm": added,
+    return {"frames": len(truth), "truth": s_truth, "through_twin": s_through,
+            "added_sd_mm": _added(s_truth["sd_mm"], s_through["sd_mm"]),
+            "added_sd_mm_angle": _added(s_truth["sd_mm_angle"], s_through["sd_mm_angle"]),
             "hole_iou_model_vs_model": s_iou["hole_iou"],
             "twin_fused_frames": len(fused)}
 

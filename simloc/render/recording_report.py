@@ -35,6 +35,15 @@ def table_markdown(rep: dict) -> str:
         ratio_c = c["sd_mm"][i] / r["sd_mm"][i] if r["sd_mm"][i] else np.nan
         L.append(f"| {lo:g}-{hi:g} | {_f(r['bias_mm'][i])} | {_f(r['sd_mm'][i])} | {_f(d['sd_mm'][i])} | "
                  f"{_f(ratio_d, 2)} | {_f(c['sd_mm'][i])} | {_f(ratio_c, 2)} | {_f(c['bias_mm'][i])} |")
+    added = rep.get("control", {}).get("added_sd_mm_angle")
+    L += ["", "Spread by incidence angle (all pixels of the depth bins above; the synthetic control's column: what "
+              "the twin of the model's own renders adds in quadrature, with exact poses):", "",
+          "| incidence (deg) | real sd (mm) | default sd (mm) | calibrated sd (mm) | calibrated / real "
+          "| added by the pipeline (mm) |", "|---|---|---|---|---|---|"]
+    for i, (lo, hi) in enumerate(ANGLE_BINS):
+        ratio_c = c["sd_mm_angle"][i] / r["sd_mm_angle"][i] if r["sd_mm_angle"][i] else np.nan
+        L.append(f"| {lo}-{hi} | {_f(r['sd_mm_angle'][i])} | {_f(d['sd_mm_angle'][i])} | {_f(c['sd_mm_angle'][i])} "
+                 f"| {_f(ratio_c, 2)} | {_f(added[i]) if added else '-'} |")
     L += ["", "| holes (% of covered pixels) | real | default | calibrated |", "|---|---|---|---|"]
     rows = [("all", "hole_rate", None)]
     rows += [(f"depth {lo:g}-{hi:g} m", "hole_rate_depth", i) for i, (lo, hi) in enumerate(DEPTH_BINS)]

@@ -176,6 +176,7 @@ class Accumulator:
 
     def __init__(self):
         self.res = [[] for _ in DEPTH_BINS]
+        self.res_angle = [[] for _ in ANGLE_BINS]  # residuals in DEPTH_BINS by incidence angle
         self.counts = {}  # class -> [holes, pixels]
         self.gammas, self.gamma_bins = [], []
         self.values = []
@@ -203,8 +204,10 @@ class Accumulator:
             sel = (m.depth_bin == i) & np.isfinite(r)
             self.res[i].append(r[sel])
             self._count(("depth", i), holes, m.depth_bin == i)
+        in_bins = (m.depth_bin >= 0) & np.isfinite(r)
         for i in range(len(ANGLE_BINS)):
             self._count(("angle", i), holes, m.angle_bin == i)
+            self.res_angle[i].append(r[in_bins & (m.angle_bin == i)])
         self.frame_holes.append(self._count("all", holes, m.covered))
         self._count("edge", holes, m.edge)
         self._count("off_edge", holes, m.covered & ~m.edge)
@@ -227,7 +230,8 @@ class Accumulator:
         return h / n if n else float("nan")
 
     def summary(self) -> dict:
-        """bias_mm / sd_mm per depth bin (median and IQR/1.349 of the residual), hole rates (share of
+        """bias_mm / sd_mm per depth bin (median and IQR/1.349 of the residual), sd_mm_angle the same
+        spread per incidence angle (pixels in DEPTH_BINS), hole rates (share of
         covered pixels with no depth) overall, per depth bin, per incidence angle, per luma of the
         reference's colour (NaN without one), within
         EDGE_RADIUS px of a discontinuity and away from one, on the shadow and the lit side;
@@ -239,6 +243,9 @@ class Accumulator:
             out["bias_mm"].append(1e3 * float(np.median(x)) if x.size >= 20 else float("nan"))
             out["sd_mm"].append(1e3 * robust_sd(x))
             out["pixels"].append(int(x.size))
+        x_angle = [np.concatenate(x) if x else np.zeros(0) for x in self.res_angle]
+        out["sd_mm_angle"] = [1e3 * robust_sd(x) for x in x_angle]
+        out["pixels_angle"] = [int(x.size) for x in x_angle]
         out["hole_rate"] = self.rate("all")
         out["hole_rate_depth"] = [self.rate(("depth", i)) for i in range(len(DEPTH_BINS))]
         out["hole_rate_angle"] = [self.rate(("angle", i)) for i in range(len(ANGLE_BINS))]

@@ -75,6 +75,33 @@ def test_identical_hole_masks_have_iou_one_and_stats_match_for_identical_depth()
     assert 0.0 < s["hole_rate"] < 0.3
 
 
+
+def test_spread_by_incidence_angle_is_the_noise_of_the_pixels_at_that_angle():
+    """Noise of 2 mm below 65 deg of incidence and 20 mm above: each angle bin reports its own
+    pixels' spread, while the depth bins mix the two."""
+    from simloc.sensors.kinect_v1 import incidence_cos
+    from simloc.sensors.residual import ANGLE_BINS
+    from simloc.sensors.synthetic import tilted_plane
+
+    rng = np.random.default_rng(4)
+    acc = Accumulator()
+    for tilt in (15.0, 45.0, 72.0):
+        ref = tilted_plane(1.6, tilt).astype(np.float32)
+        ref[(ref < 0.5) | (ref > 3.4)] = 0.0
+        grazing = np.degrees(np.arccos(np.clip(incidence_cos(ref, K_KINECT), 0.0, 1.0))) >= 65.0
+        sd = np.where(grazing, 0.020, 0.002)
+        depth = np.where(ref > 0, ref + rng.normal(0.0, 1.0, ref.shape) * sd, 0.0).astype(np.float32)
+        acc.add(depth, ref, frame_masks(ref, K_KINECT), variogram=False)
+    s = acc.summary()
+    low = [i for i, (lo, _) in enumerate(ANGLE_BINS) if lo < 65]
+    high = [i for i, (lo, _) in enumerate(ANGLE_BINS) if lo >= 65]
+    assert all(s["pixels_angle"][i] > 5000 for i in low + high)  # every angle bin is seen
+    for i in low:
+        assert s["sd_mm_angle"][i] == pytest.approx(2.0, rel=0.1)
+    for i in high:
+        assert s["sd_mm_angle"][i] == pytest.approx(20.0, rel=0.1)
+    assert sum(s["pixels_angle"]) == sum(s["pixels"])  # the pixels of the depth bins, by angle
+
 def _frames(truth: KinectV1Params, n: int = 3) -> list[Frame]:
     """Views covering 0.6-3.4 m (the room view scaled) and boxes a few px of disparity in front of
     walls (where the edge threshold decides), measured by a sensor with `truth` (draw 7: other
