@@ -12,11 +12,15 @@
    CPU-bound process (a busy loop) beside it, for libgomp's default wait (spinning 300 000 times,
    the baseline), OMP_WAIT_POLICY=PASSIVE and what simloc sets when nothing is set (a short spin,
    simloc/dataset/reconstruct.py SPIN_COUNT); the settings interleave within every repeat.
+6. `--parts stride`: CPU ms a frame of integration alone (one thread, frames decoded beforehand) with
+   Open3D's depth_sampling_stride 4 (what simloc uses: the baseline), 8 and 16 (the pixels that decide
+   which volume units a frame touches), interleaved in every repeat, and how far each mesh is from
+   the baseline's (share of vertices more than 1 cm from the other mesh, both ways).
 Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
 640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
 
     python benchmarks/reconstruct.py [--data DIR] [--frames 150] [--repeats 3]
-        [--parts integrate,e2e,render,colour,load]
+        [--parts integrate,e2e,render,colour,load,stride]
 """
 
 from __future__ import annotations
@@ -161,6 +165,55 @@ def rotate_per_frame(to_depth, depth, color):
     return np.where(inside, depth, 0.0).astype(np.float32), out
 
 
+STRIDES = (4, 8, 16)  # depth_sampling_stride: the first is simloc's (the baseline)
+
+
+def child_stride(data: str, frames: int, repeats: int) -> dict:
+    """--parts stride in this process (started with OMP_NUM_THREADS=1): CPU ms a frame per stride,
+    median of the repeats (strides interleaved), and each mesh's distance from the baseline's."""
+    import numpy as np
+
+    from simloc.dataset.reconstruct import ColorToDepth, _load, fuse_frames, import_open3d, list_frames
+    from simloc.format import read_pose, read_rig
+
+    o3d = import_open3d()
+    rig = read_rig(data)
+    to_depth = None if rig.registered else ColorToDepth(rig, rig.width, rig.height)
+    loaded = [_load(r, read_pose(r.pose_path), rig, to_depth) for r in list_frames(Path(data), "train", 1)[:frames]]
+    ms, meshes = {k: [] for k in STRIDES}, {}
+    for _ in range(repeats):
+        for k in STRIDES:
+            t0 = time.process_time()
+            meshes[k], _ = fuse_frames(loaded, rig, 0.01, 0.04, 4.0, registered=True, depth_sampling_stride=k)
+            ms[k].append(1000 * (time.process_time() - t0) / len(loaded))  # meshing included: the same for all
+    base = o3d.geometry.PointCloud(meshes[STRIDES[0]].vertices)
+    out = {}
+    for k in STRIDES:
+        other = o3d.geometry.PointCloud(meshes[k].vertices)
+        far_new = float((np.asarray(other.compute_point_cloud_distance(base)) > 0.01).mean())
+        far_base = float((np.asarray(base.compute_point_cloud_distance(other)) > 0.01).mean())
+        out[str(k)] = {"cpu_ms": statistics.median(ms[k]), "triangles": len(meshes[k].triangles),
+                       "far_from_baseline": far_new, "baseline_far_from_it": far_base}
+    return out
+
+
+def stride_part(data: str, frames: int, repeats: int) -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, __file__, "--child-stride", data, "--frames", str(frames), "--repeats",
+                        str(repeats)], env=env, capture_output=True, text=True, check=True)
+    res = json.loads(p.stdout.strip().splitlines()[-1])
+    base = res[str(STRIDES[0])]["cpu_ms"]
+    print("| depth_sampling_stride | CPU ms a frame (integrate + mesh) | vs baseline | triangles "
+          "| its vertices > 1 cm from the baseline mesh | baseline's > 1 cm from it |")
+    print("|---|---|---|---|---|---|")
+    for k, r in res.items():
+        print(f"| {k}{' (simloc, baseline)' if k == str(STRIDES[0]) else ''} | {r['cpu_ms']:.1f} | "
+              f"{base / r['cpu_ms']:.2f}x | {r['triangles']} | {100 * r['far_from_baseline']:.2f} % | "
+              f"{100 * r['baseline_far_from_it']:.2f} % |")
+    print(f"(median of {repeats}, {frames} frames, one thread)")
+    return {f"stride {k} cpu_ms": r["cpu_ms"] for k, r in res.items()}
+
+
 def colour_part(data: str, frames: int, repeats: int) -> dict:
     """CPU ms a frame of carrying colour into the depth camera (ColorToDepth) against the baseline
     rotate_per_frame, on one thread, the two interleaved in every repeat; median of the repeats."""
@@ -215,6 +268,19 @@ def render_fps(geometry, poses, K, n: int = 30) -> float:
     return min(n, len(poses)) / dt
 
 
+def run_child(a) -> bool:
+    """The child-process modes (hidden options): run one, print its result; False when none was asked."""
+    if a.child_stride:
+        print(json.dumps(child_stride(a.child_stride, a.frames, a.repeats)))
+    elif a.child:
+        print(child_integrate(a.child, a.frames))
+    elif a.child_e2e:
+        print(child_e2e(a.child_e2e, a.frames))
+    else:
+        return False
+    return True
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default=None)
@@ -225,12 +291,9 @@ def main() -> None:
                     help="--parts load: which of default,passive,simloc,threads1,passive3,passive4 to measure")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--child-e2e", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child-stride", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
-    if a.child:
-        print(child_integrate(a.child, a.frames))
-        return
-    if a.child_e2e:
-        print(child_e2e(a.child_e2e, a.frames))
+    if run_child(a):
         return
     from simloc.dataset.reconstruct import ReconstructConfig, reconstruct
     from simloc.format import read_pose, read_rig
@@ -250,9 +313,11 @@ def main() -> None:
     parts = set(a.parts.split(","))
     if "colour" in parts:
         res.update(colour_part(data, a.frames, a.repeats))
+    if "stride" in parts:
+        res.update(stride_part(data, a.frames, a.repeats))
     if "load" in parts:
         res.update(load_part(data, a.frames, a.repeats, [LOAD_KEYS[k] for k in a.load_settings.split(",")]))
-    if parts <= {"load", "colour"}:
+    if parts <= {"load", "colour", "stride"}:
         print(json.dumps({k: round(v, 2) for k, v in res.items()}))
         return
     for policy in ("ACTIVE", "PASSIVE") if "integrate" in parts else ():

@@ -294,19 +294,22 @@ def import_open3d():
 
 
 def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_depth: float, progress=None,
-                registered: bool = False):
+                registered: bool = False, depth_sampling_stride: int = 4):
     """TSDF-fuse (depth, colour, T_world_cam) triples; returns (open3d TriangleMesh, frames with valid depth).
 
     frames: iterable of (depth (H, W) float32 metres, colour (h, w, 3) uint8, (4, 4) T_world_cam);
     registered: the colour is already the depth camera's (ColorToDepth applied, e.g. by _load);
-    progress: called once per frame.
+    progress: called once per frame; depth_sampling_stride: Open3D's, every how many pixels decide
+    which volume units a frame touches (4, Open3D's default, is what `simloc reconstruct` uses;
+    benchmarks/reconstruct.py --parts stride measures others).
     """
     import_open3d()
     import open3d as o3d
 
     integ = o3d.pipelines.integration
     vol = integ.ScalableTSDFVolume(voxel_length=float(voxel_size), sdf_trunc=float(trunc),
-                                   color_type=integ.TSDFVolumeColorType.RGB8)
+                                   color_type=integ.TSDFVolumeColorType.RGB8,
+                                   depth_sampling_stride=int(depth_sampling_stride))
     d = rig.depth  # Open3D's pixel centres are at integer coordinates
     K = o3d.camera.PinholeCameraIntrinsic(rig.width, rig.height, d.fx, d.fy, d.cx - 0.5, d.cy - 0.5)
     to_depth = None if registered else ColorToDepth(rig, rig.width, rig.height)
