@@ -325,6 +325,7 @@ def summarise(rows: list[dict], budgets: list[float]) -> list[dict]:
                 continue
             rec = {"variant": variant, "model": model, "multiple": m, "steps": sel[0]["steps"],
                    "steps_before": sel[0].get("steps_before", 0), "seeds": len(sel),
+                   "lr_schedule": sel[0].get("lr_schedule", "constant"),
                    "seed_list": ",".join(str(r["seed"]) for r in sel)}
             keys = [f"{c}_{k}" for c in ("best", "last") for k, _, _ in METRICS]
             keys += [f"best_{k}" for k, _, _ in ICP_METRICS] + ["floor_mean_position_m"]
@@ -424,7 +425,14 @@ def _pm(m, h, f) -> str:
 
 def _budget(r: dict) -> str:
     before = r.get("steps_before") or 0
-    return f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
+    return (f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
+            + _schedule_mark(r))
+
+
+def _schedule_mark(r: dict) -> str:
+    """', cosine' for a row trained with a decaying rate (rows without the field: constant)."""
+    return "" if r.get("lr_schedule", "constant") == "constant" else f", {r['lr_schedule']}"
+
 
 
 def _session(r: dict) -> str:
@@ -623,6 +631,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
+                  + _schedule_mark(r)
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
