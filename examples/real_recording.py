@@ -729,6 +729,12 @@ def _read_csv(path: Path) -> list[dict]:
         return [{k: num(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
+def session_key(label: str) -> tuple:
+    """Sessions in the order they ran: by the number a label starts with, then the rest ("9" < "9b" < "10")."""
+    digits = len(label) - len(label.lstrip("0123456789"))
+    return (int(label[:digits]) if digits else math.inf, label[digits:])
+
+
 def publish(out: Path, dest: Path, budgets: list[float], meta: dict, session: str,
             untagged: str | None = None) -> None:
     """Merge OUT's rows (tagged `session`) into the tables published in DEST (results.{md,csv,json,
@@ -760,9 +766,9 @@ def publish(out: Path, dest: Path, budgets: list[float], meta: dict, session: st
     for part in ("rows", "summary", "paired"):
         recs = [r for r in old[part] if r["session"] != session] + [{**r, "session": session} for r in new[part]]
         merged[part] = sorted(recs, key=lambda r: (order.get(variant_of(r), 99), r["model"], r["multiple"],
-                                                   r["session"], r.get("seed", 0), r.get("steps", 0)))
+                                                   session_key(r["session"]), r.get("seed", 0), r.get("steps", 0)))
     sessions = {**{k: v for k, v in sessions.items() if k != session}, session: meta}
-    meta = {**meta, "sessions": dict(sorted(sessions.items()))}
+    meta = {**meta, "sessions": dict(sorted(sessions.items(), key=lambda kv: session_key(kv[0])))}
     dest.mkdir(parents=True, exist_ok=True)
     atomic_write_json(dest / "results.json", {"meta": meta, "summary": merged["summary"], "paired": merged["paired"]})
     _write_csv(dest / "results.csv", merged["summary"])

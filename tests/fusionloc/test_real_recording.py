@@ -151,6 +151,8 @@ def test_publish_adds_a_sessions_rows_and_keeps_the_others(rec, tmp_path):
         assert [(r["variant"], r["session"]) for r in res["summary"]] == [
             ("real", "6"), ("real", "7"), ("real+twin", "6"), ("real+twin", "7")]
         assert list(res["meta"]["sessions"]) == ["6", "7"]
+    # sessions in the order they ran, not as strings sort
+    assert sorted(["10", "9b", "6", "11a", "9"], key=rec.session_key) == ["6", "9", "9b", "10", "11a"]
     old = {(r["variant"], r["multiple"]): r for r in before["summary"]}
     for r in res["summary"]:  # the old rows unchanged, the new ones the new stops' statistics
         if r["session"] == "6":
