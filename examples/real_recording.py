@@ -631,7 +631,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
-                  + _schedule_mark(r)
+                  + _schedule_mark(r).replace(", ", "\n")  # its own line: the budget line is as wide as a bar
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
