@@ -112,7 +112,7 @@ def base_config(args, seed: int) -> TrainConfig:
     cfg = demo_train_config(DemoConfig(seed=seed, device=args.device, workers=0,
                                        progress=not args.no_progress, train_frames=args.max_train_frames))
     cfg.max_val_frames = None
-    cfg.lr_schedule = getattr(args, "lr_schedule", "constant")
+    cfg.lr_schedule = args.lr_schedule
     return cfg
 
 
@@ -258,7 +258,7 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
     else:
         best = _evaluate(EvalConfig(checkpoint=str(stop / "best.pt"), out=str(stop / "eval_test"), **ev))
     row = {"model": model, "variant": arm.variant, "seed": seed, "multiple": multiple, "epochs": epochs,
-           "lr_schedule": getattr(args, "lr_schedule", "constant"),
+           "lr_schedule": args.lr_schedule,
            "steps": steps, "steps_before": steps_before, "steps_per_epoch": per_epoch,
            "init": str(init) if init is not None else None, "best_epoch": best["epoch"],
            "floor_mean_position_m": best["baseline_mean_position_median_translation_m"],
@@ -426,13 +426,13 @@ def _pm(m, h, f) -> str:
 def _budget(r: dict) -> str:
     before = r.get("steps_before") or 0
     return (f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
-            + _schedule_mark(r))
+            + _schedule_mark(r, ", "))
 
 
-def _schedule_mark(r: dict) -> str:
-    """', cosine' for a row trained with a decaying rate (rows without the field: constant)."""
-    return "" if r.get("lr_schedule", "constant") == "constant" else f", {r['lr_schedule']}"
-
+def _schedule_mark(r: dict, sep: str) -> str:
+    """sep + 'cosine' for a row trained with a decaying rate, '' for a constant one (rows without
+    the field predate the option: constant)."""
+    return "" if r.get("lr_schedule", "constant") == "constant" else sep + r["lr_schedule"]
 
 
 def _session(r: dict) -> str:
@@ -631,7 +631,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
-                  + _schedule_mark(r).replace(", ", "\n")  # its own line: the budget line is as wide as a bar
+                  + _schedule_mark(r, "\n")  # its own line: the budget line is as wide as a bar
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
@@ -893,7 +893,8 @@ def main(argv=None) -> int:
     p.add_argument("--published-session", default=None,
                    help="--publish: the session of DIR's rows that carry none (tables published before sessions)")
     p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
-                   help="cosine: the rate falls to 0 over each run, one budget a run (see 4. above)")
+                   help="cosine: the rate falls from 1e-3 to 0 over each run; one budget a run (--budgets and "
+                        "--curve name the same single one), one schedule per --out")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")

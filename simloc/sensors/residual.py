@@ -200,11 +200,11 @@ class Accumulator:
         r = residual(depth, ref)
         if dither is not None:
             r += dither.uniform(-5e-4, 5e-4, r.shape).astype(np.float32)
+        finite = np.isfinite(r)
         for i in range(len(DEPTH_BINS)):
-            sel = (m.depth_bin == i) & np.isfinite(r)
-            self.res[i].append(r[sel])
+            self.res[i].append(r[(m.depth_bin == i) & finite])
             self._count(("depth", i), holes, m.depth_bin == i)
-        in_bins = (m.depth_bin >= 0) & np.isfinite(r)
+        in_bins = (m.depth_bin >= 0) & finite
         for i in range(len(ANGLE_BINS)):
             self._count(("angle", i), holes, m.angle_bin == i)
             self.res_angle[i].append(r[in_bins & (m.angle_bin == i)])

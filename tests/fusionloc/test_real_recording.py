@@ -75,7 +75,6 @@ def test_a_run_stops_keeps_and_evaluates_each_budget_and_a_rerun_trains_nothing(
     assert {p: p.stat().st_mtime_ns for p in out.rglob("*.pt")} == stamps
 
 
-
 def test_a_cosine_run_has_one_stop_whose_rate_reaches_zero_and_keeps_its_schedule(rec, tmp_path, capsys):
     data = write_box_dataset(tmp_path / "box", frames=40, seed=3)
     out = tmp_path / "run"
@@ -97,6 +96,7 @@ def test_a_cosine_run_has_one_stop_whose_rate_reaches_zero_and_keeps_its_schedul
     # the same folder with the constant schedule: refused, naming the run's config
     assert rec.main(argv + ["--curve", "0.02", "--budgets", "0.03"]) == 2
     assert f"{run / 'config.json'}: lr_schedule is 'cosine'" in capsys.readouterr().err
+
 
 def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
     sel = _load("selection_check")

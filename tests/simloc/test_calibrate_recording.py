@@ -75,7 +75,6 @@ def test_identical_hole_masks_have_iou_one_and_stats_match_for_identical_depth()
     assert 0.0 < s["hole_rate"] < 0.3
 
 
-
 def test_spread_by_incidence_angle_is_the_noise_of_the_pixels_at_that_angle():
     """Noise of 2 mm below 65 deg of incidence and 20 mm above: each angle bin reports its own
     pixels' spread, while the depth bins mix the two."""
@@ -101,6 +100,7 @@ def test_spread_by_incidence_angle_is_the_noise_of_the_pixels_at_that_angle():
     for i in high:
         assert s["sd_mm_angle"][i] == pytest.approx(20.0, rel=0.1)
     assert sum(s["pixels_angle"]) == sum(s["pixels"])  # the pixels of the depth bins, by angle
+
 
 def _frames(truth: KinectV1Params, n: int = 3) -> list[Frame]:
     """Views covering 0.6-3.4 m (the room view scaled) and boxes a few px of disparity in front of
