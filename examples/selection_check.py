@@ -1,6 +1,7 @@
 """Does the validation set pick a checkpoint that is good on the test split?
 
     python examples/selection_check.py --data DIR --out RUNDIR [--model pointnet_pose] [--epochs 12]
+        [--lr-schedule constant|cosine]
 
 Trains `--model` at the demo's recipe (`fusionloc demo`: 512 points through the small PointNet++,
 ResNet18 at 64 px, Adam 1e-3, batch 32, at most 600 evenly spaced training frames), validating
@@ -8,7 +9,9 @@ every epoch on the held-out training frames (`fusionloc.training.splits`), and k
 epoch's checkpoint. Then every one of them is evaluated on the test split - for this check
 only, never to select anything - and the checkpoint the validation picked (best.pt) is compared
 with the best of them: the check passes when best.pt's test median translation error is within
-`--tolerance` (15 %) of the lowest.
+`--tolerance` (15 %) of the lowest. `--lr-schedule cosine` trains with the rate falling from the
+recipe's 1e-3 to 0 over `--epochs` instead of the recipe's constant rate (a run folder keeps its
+schedule: resuming it with the other is refused).
 
 Writes OUT/selection.{md,json,png} and OUT/<model>/seed<k>/ (the run, epoch-NNN.pt links,
 eval_epoch-NNN/). Resumable.
@@ -60,6 +63,7 @@ def train_keeping(data: Path, model: str, seed: int, run: Path, args) -> None:
     cfg = demo_train_config(DemoConfig(seed=seed, epochs=args.epochs, workers=0, device=args.device,
                                        progress=not args.no_progress, train_frames=args.max_train_frames))
     cfg.data, cfg.model, cfg.out, cfg.val_every, cfg.max_val_frames = str(data), model, str(run), 1, None
+    cfg.lr_schedule = args.lr_schedule
     done = int(load_checkpoint(run / "last.pt")["epoch"]) + 1 if (run / "last.pt").is_file() else 0
     if done >= args.epochs:
         return
@@ -107,7 +111,9 @@ def write_outputs(out: Path, rows: list[dict], args) -> None:
     atomic_write_json(out / "selection.json", {"config": vars(args), "rows": rows})
     v = rows[0]["validation"]
     lines = ["# Does the validation set pick a good checkpoint?", "",
-             f"Data `{args.data}`, {args.model}, {args.epochs} epochs at the demo's recipe, validated every "
+             f"Data `{args.data}`, {args.model}, {args.epochs} epochs at the demo's recipe "
+             + ("(constant learning rate)" if args.lr_schedule == "constant" else
+                "with the learning rate falling from 1e-3 to 0 (cosine)") + ", validated every "
              f"epoch on: {v['description']}. Every epoch's checkpoint evaluated on the test split (for this "
              f"check only). Pass: best.pt within {100 * args.tolerance:.0f} % of the best of them.", "",
              "| seed | picked epoch | its test median (m) | best epoch on test | its test median (m) | "
@@ -145,7 +151,8 @@ def plot(rows: list[dict], path: Path, args) -> None:
     ax.set_xlabel("epoch")
     ax.set_ylabel("median translation error (m)")
     ax.set_ylim(0, None)
-    ax.set_title(f"{args.model}: every epoch's checkpoint on the test split (circled: best.pt)")
+    rate = "" if args.lr_schedule == "constant" else f", {args.lr_schedule} rate"
+    ax.set_title(f"{args.model}{rate}: every epoch's checkpoint on the test split (circled: best.pt)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -165,6 +172,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1,2")
     p.add_argument("--max-train-frames", type=int, default=600)
     p.add_argument("--tolerance", type=float, default=0.15)
+    p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
+                   help="the recipe's constant rate, or one falling to 0 over --epochs")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")

@@ -124,6 +124,21 @@ def make_adam(params, lr: float, weight_decay: float) -> torch.optim.Adam:
     return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, **adam_implementation(params))
 
 
+def check_resumed_schedule(path: Path, ck: dict, cfg: TrainConfig) -> None:
+    """A run resumes only with the learning-rate schedule it was trained with, and a cosine run
+    only with its own length: the scheduler's state in the checkpoint (its T_max) would
+    otherwise override the new --epochs silently, and the rate would not reach 0 where asked."""
+    had = ck.get("train_config", {}).get("lr_schedule", "constant")  # runs made before schedules: constant
+    if had != cfg.lr_schedule:
+        raise FusionlocError(f"{path}: trained with lr_schedule {had!r}, but this run asks for "
+                             f"{cfg.lr_schedule!r}; resume with --lr-schedule {had} or train into another --out")
+    if had == "cosine":
+        t_max = int(ck.get("scheduler", {}).get("T_max", cfg.epochs))
+        if t_max != cfg.epochs:
+            raise FusionlocError(f"{path}: its cosine rate falls to 0 at epoch {t_max}, but this run asks for "
+                                 f"--epochs {cfg.epochs}; a cosine run resumes only to its own length")
+
+
 def to_device(batch: dict, device: torch.device, inputs) -> dict:
     return {k: batch[k].to(device, non_blocking=True) for k in (*inputs, "target")}
 
@@ -207,6 +222,7 @@ class Trainer:
             ck = load_checkpoint(self.out / "last.pt")
             if ck["model"] != cfg.model:
                 raise FusionlocError(f"{self.out / 'last.pt'} is of model {ck['model']!r}, not {cfg.model!r}")
+            check_resumed_schedule(self.out / "last.pt", ck, cfg)
             cfg.model_config = ModelConfig.from_dict(ck["model_config"])
             cfg.data_config = DataConfig.from_dict(ck["data_config"])
             self.resume_ckpt = ck
@@ -381,11 +397,12 @@ class Trainer:
         if steps == 0:
             raise FusionlocError(f"epoch {epoch + 1}: no training step ({len(self.sampler)} "
                                  f"samples on this process, batch size {cfg.batch_size})")
+        lr = self.opt.param_groups[0]["lr"]  # the rate this epoch trained at, before the schedule moves it
         self.sched.step()
         dt = time.time() - t0
         return {"epoch": epoch + 1, "train_loss": loss_sum / seen,
                 "train_samples_per_s": seen * self.world / max(dt, 1e-9), "train_steps": steps,
-                "lr": self.opt.param_groups[0]["lr"], "beta": self.crit.beta.item(),
+                "lr": lr, "beta": self.crit.beta.item(),
                 "gamma": self.crit.gamma.item()}
 
     def validates(self, epoch: int) -> bool:

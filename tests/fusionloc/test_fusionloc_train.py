@@ -111,6 +111,28 @@ def test_a_resumed_run_ends_with_the_weights_of_one_that_never_stopped(scene, tm
         assert torch.equal(v, b["state_dict"][k]), k
 
 
+def test_a_run_resumes_only_with_its_own_schedule_and_a_cosine_run_only_to_its_length(run, scene, tmp_path,
+                                                                                      capsys):
+    """The scheduler's state in last.pt would otherwise override the command's: a constant run
+    resumed as cosine would keep a constant rate, a cosine run resumed to more epochs would
+    reach 0 at its old length."""
+    args = ["train", "--data", str(scene), "--model", "fusionloc", "--out", str(run), "--resume", *TINY]
+    capsys.readouterr()
+    assert main([*args, "--epochs", "3", "--lr-schedule", "cosine"]) == 2
+    assert f"{run / 'last.pt'}: trained with lr_schedule 'constant'" in capsys.readouterr().err
+    cos = tmp_path / "cosine"
+    base = ["train", "--data", str(scene), "--model", "pointnet_pose", "--no-progress", "--out", str(cos), *TINY]
+    assert main([*base, "--epochs", "2", "--lr-schedule", "cosine"]) == 0
+    lrs = [float(r["lr"]) for r in csv.DictReader(open(cos / "metrics.csv"))]
+    assert lrs == pytest.approx([1e-3, 1e-3 * (1 + np.cos(np.pi / 2)) / 2])  # the rate each epoch trained at
+    capsys.readouterr()
+    assert main([*base, "--epochs", "3", "--lr-schedule", "cosine", "--resume"]) == 2
+    assert "its cosine rate falls to 0 at epoch 2, but this run asks for --epochs 3" in capsys.readouterr().err
+    assert main([*base, "--epochs", "3", "--resume"]) == 2  # the CLI's default schedule is constant
+    assert "trained with lr_schedule 'cosine', but this run asks for 'constant'" in capsys.readouterr().err
+    assert load_checkpoint(cos / "last.pt")["epoch"] == 1  # nothing was trained by the refused commands
+
+
 def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),

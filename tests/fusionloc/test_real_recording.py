@@ -90,7 +90,8 @@ def test_a_cosine_run_has_one_stop_whose_rate_reaches_zero_and_keeps_its_schedul
     with open(run / "metrics.csv") as f:
         lr = [float(r["lr"]) for r in csv.DictReader(f)]
     assert len(lr) == row["epochs"] and all(b < a for a, b in zip(lr, lr[1:]))  # falls every epoch
-    assert lr[0] < 1e-3 and lr[-1] == pytest.approx(0.0, abs=1e-12)  # from the recipe's 1e-3 to 0 at the stop
+    e = row["epochs"]  # the rate each epoch trained at: the recipe's 1e-3 first, near 0 in the last epoch
+    assert lr[0] == pytest.approx(1e-3) and lr[-1] == pytest.approx(1e-3 * (1 + np.cos(np.pi * (e - 1) / e)) / 2)
     md = (out / "results.md").read_text()
     assert "falling to 0 over each run (cosine)" in md and f"| 0.02x ({row['steps']}), cosine |" in md
     # the same folder with the constant schedule: refused, naming the run's config
