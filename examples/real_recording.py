@@ -33,6 +33,10 @@ What it runs (docs/real-recording.md has what it measured on 7-Scenes `redkitche
    would then sit at different points of one schedule, so a cosine run has one stop: `--budgets`
    (and `--curve` for the curve model's seeds) name the same single budget, and a run folder
    trained with the other schedule is refused. The rows and tables say which schedule ran.
+5. `--color-jitter S` scales every training colour crop's brightness, contrast and saturation by
+   factors drawn from [1-S, 1+S] (`fusionloc train --color-jitter`), for real frames and views
+   alike; validation and test frames are never jittered. One value per run folder; the rows and
+   tables mark it (`jitter S`).
 
 Writes OUT/curve.{csv,json,png} (every stop of every run), OUT/results.{md,csv,json,png}
 (mean and 95 % interval over the seeds per variant, model and budget; OUT/paired.csv the paired
@@ -64,6 +68,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from fusionloc.commands.cli import numeric  # noqa: E402
 from fusionloc.data import extra  # noqa: E402
 from fusionloc.data.reader import SevenScenesReader  # noqa: E402
 from fusionloc.errors import FusionlocError  # noqa: E402
@@ -113,21 +118,27 @@ def base_config(args, seed: int) -> TrainConfig:
                                        progress=not args.no_progress, train_frames=args.max_train_frames))
     cfg.max_val_frames = None
     cfg.lr_schedule = args.lr_schedule
+    cfg.data_config.image.color_jitter = args.color_jitter
     return cfg
 
 
-def check_schedule(run: Path, schedule: str) -> None:
-    """A run folder resumes only with the schedule it was trained with."""
+def check_recipe(run: Path, args) -> None:
+    """A run folder resumes only with the schedule and colour jitter it was trained with."""
     conf = run / "config.json"
     if not conf.is_file():
         return
     try:
-        had = json.loads(conf.read_text()).get("lr_schedule", "constant")
+        c = json.loads(conf.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise FusionlocError(f"{conf}: unreadable ({e}); delete {run} to run it again") from None
-    if had != schedule:
-        raise FusionlocError(f"{conf}: lr_schedule is {had!r}, but this command asks for --lr-schedule {schedule}; "
-                             "give another --out (one schedule per run folder)")
+    had = c.get("lr_schedule", "constant")
+    if had != args.lr_schedule:
+        raise FusionlocError(f"{conf}: lr_schedule is {had!r}, but this command asks for --lr-schedule "
+                             f"{args.lr_schedule}; give another --out (one schedule per run folder)")
+    jitter = float(c.get("data_config", {}).get("image", {}).get("color_jitter", 0.0))
+    if jitter != args.color_jitter:
+        raise FusionlocError(f"{conf}: color_jitter is {jitter:g}, but this command asks for --color-jitter "
+                             f"{args.color_jitter:g}; give another --out (one recipe per run folder)")
 
 
 def steps_per_epoch(data: Path, cfg: TrainConfig) -> tuple[int, int]:
@@ -258,7 +269,7 @@ def run_stop(data: Path, model: str, seed: int, run: Path, multiple: float, epoc
     else:
         best = _evaluate(EvalConfig(checkpoint=str(stop / "best.pt"), out=str(stop / "eval_test"), **ev))
     row = {"model": model, "variant": arm.variant, "seed": seed, "multiple": multiple, "epochs": epochs,
-           "lr_schedule": args.lr_schedule,
+           "lr_schedule": args.lr_schedule, "color_jitter": args.color_jitter,
            "steps": steps, "steps_before": steps_before, "steps_per_epoch": per_epoch,
            "init": str(init) if init is not None else None, "best_epoch": best["epoch"],
            "floor_mean_position_m": best["baseline_mean_position_median_translation_m"],
@@ -326,6 +337,7 @@ def summarise(rows: list[dict], budgets: list[float]) -> list[dict]:
             rec = {"variant": variant, "model": model, "multiple": m, "steps": sel[0]["steps"],
                    "steps_before": sel[0].get("steps_before", 0), "seeds": len(sel),
                    "lr_schedule": sel[0].get("lr_schedule", "constant"),
+                   "color_jitter": sel[0].get("color_jitter", 0.0),
                    "seed_list": ",".join(str(r["seed"]) for r in sel)}
             keys = [f"{c}_{k}" for c in ("best", "last") for k, _, _ in METRICS]
             keys += [f"best_{k}" for k, _, _ in ICP_METRICS] + ["floor_mean_position_m"]
@@ -426,13 +438,16 @@ def _pm(m, h, f) -> str:
 def _budget(r: dict) -> str:
     before = r.get("steps_before") or 0
     return (f"{r['multiple']:g}x ({r['steps']}" + (f" = {before} twin + {r['steps'] - before} real)" if before else ")")
-            + _schedule_mark(r, ", "))
+            + _recipe_mark(r, ", "))
 
 
-def _schedule_mark(r: dict, sep: str) -> str:
-    """sep + 'cosine' for a row trained with a decaying rate, '' for a constant one (rows without
-    the field predate the option: constant)."""
-    return "" if r.get("lr_schedule", "constant") == "constant" else sep + r["lr_schedule"]
+def _recipe_mark(r: dict, sep: str) -> str:
+    """sep + what a row's recipe changed from the demo's ('cosine' for a decaying rate, 'jitter S'
+    for colour jitter), '' for the demo's own (rows without the fields predate the options)."""
+    marks = [] if r.get("lr_schedule", "constant") == "constant" else [r["lr_schedule"]]
+    if r.get("color_jitter"):
+        marks.append(f"jitter {r['color_jitter']:g}")
+    return sep + ", ".join(marks) if marks else ""
 
 
 def _session(r: dict) -> str:
@@ -455,9 +470,13 @@ def _schedules(meta: dict) -> str:
     by = {}
     for k, m in sessions.items():
         by.setdefault(m.get("lr_schedule", "constant"), []).append(k)
+    jit = {k: m["color_jitter"] for k, m in sessions.items() if m.get("color_jitter")}
+    jitter = ("" if not jit else " Colour jitter on the training colour crops (brightness, contrast, saturation "
+              "scaled by factors drawn from [1-S, 1+S]): " + "; ".join(
+                  f"S = {v:g}" + (f" (session {k})" if k else "") for k, v in jit.items()) + ", none elsewhere.")
     if len(by) == 1:
-        return f"Learning rate: {text[next(iter(by))]}."
-    return "Learning rate: " + "; ".join(f"{text[k]} (session {', '.join(v)})" for k, v in by.items()) + "."
+        return f"Learning rate: {text[next(iter(by))]}." + jitter
+    return "Learning rate: " + "; ".join(f"{text[k]} (session {', '.join(v)})" for k, v in by.items()) + "." + jitter
 
 
 def results_md(summary: list[dict], meta: dict, pairs: list[dict] | None = None) -> str:
@@ -631,7 +650,7 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     fig, axes = plt.subplots(len(panels), 1, figsize=(width, 4.4 * len(panels) + 0.5), squeeze=False)
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
-                  + _schedule_mark(r, "\n")  # its own line: the budget line is as wide as a bar
+                  + _recipe_mark(r, "\n")  # its own line: the budget line is as wide as a bar
                   + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
@@ -810,7 +829,7 @@ class Plan:
 def _stop(plan: Plan, variant: str, model: str, seed: int, multiple: float, epochs: int, **kw) -> dict:
     arm = plan.arms[variant]
     run = kw.pop("run", None) or run_dir(plan.out, variant, model, seed)
-    check_schedule(run, plan.args.lr_schedule)
+    check_recipe(run, plan.args)
     row = run_stop(plan.data, model, seed, run, multiple, epochs, arm.per_epoch, plan.icp(multiple), plan.twin,
                    plan.args, arm=arm, **kw)
     want = round(multiple * demo_steps())
@@ -895,6 +914,9 @@ def main(argv=None) -> int:
     p.add_argument("--lr-schedule", choices=["constant", "cosine"], default="constant",
                    help="cosine: the rate falls from 1e-3 to 0 over each run; one budget a run (--budgets and "
                         "--curve name the same single one), one schedule per --out")
+    p.add_argument("--color-jitter", type=numeric(float, 0, 1), default=0.0, metavar="S",
+                   help="training colour crops' brightness, contrast and saturation scaled by factors drawn from "
+                        "[1-S, 1+S] (fusionloc train --color-jitter); 0: off, the demo's recipe; one per --out")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--no-progress", action="store_true")
@@ -934,7 +956,7 @@ def _main(args) -> int:
     torch.set_num_threads(args.threads)
     twin = make_twin(data, out) if args.twin is None and icp_budgets else (Path(args.twin) if args.twin else None)
     meta = {"data": str(data), "batch_size": 32, "demo_steps": demo_steps(), "threads": args.threads,
-            "variants": variants, "lr_schedule": args.lr_schedule, **info}
+            "variants": variants, "lr_schedule": args.lr_schedule, "color_jitter": args.color_jitter, **info}
     plan = Plan(data, out, arms, budgets, curve, curve_seeds, icp_budgets, twin, args, meta)
     jobs = [(v, m, s) for s in seeds for v in variants for m in models] if args.order != "model" else \
         [(v, m, s) for v in variants for m in models for s in seeds]

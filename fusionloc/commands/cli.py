@@ -122,6 +122,9 @@ def add_train_options(p: argparse.ArgumentParser, per_run: bool = True) -> None:
     g.add_argument("--image-size", type=numeric(int, 8), default=224, help="square crop side, px")
     g.add_argument("--resize", type=numeric(int, 8), default=None,
                    help="shorter side before cropping (default: image-size * 256 / 224)")
+    g.add_argument("--color-jitter", type=numeric(float, 0, 1), default=0.0, metavar="S",
+                   help="training only: scale each colour crop's brightness, contrast and saturation by "
+                        "factors drawn from [1-S, 1+S] (0: off, the paper's recipe)")
     g.add_argument("--points", type=POSITIVE, default=1024, help="pseudo-LiDAR points per frame")
     g.add_argument("--sampling", choices=["random", "fps"], default="random")
     g.add_argument("--few-points", choices=["replace", "skip"], default="replace",
@@ -175,6 +178,7 @@ def train_config_from_args(a: argparse.Namespace):
                              "expected a shorter side >= the crop")
     if a.resize is not None:
         img = ImageConfig(resize=a.resize, crop=a.image_size)
+    img.color_jitter = getattr(a, "color_jitter", 0.0)
     dcfg = DataConfig(image=img, sampling=SamplingConfig(num_points=a.points, method=a.sampling,
                                                          policy=a.few_points),
                       register_depth=a.register_depth, skip_bad=a.skip_bad, cache=a.cache)

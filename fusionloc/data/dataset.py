@@ -30,6 +30,7 @@ from fusionloc.data.poses import PoseNormalization, pose_to_tq, qlog
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.transforms import (
     ImageConfig,
+    color_jitter,
     crop_offsets,
     jet_depth,
     resize_shorter,
@@ -214,19 +215,23 @@ def decode_frame(color: np.ndarray | None, depth: np.ndarray | None, rig, inputs
 def make_sample(dec: dict, cfg: DataConfig, rng: np.random.Generator, train: bool) -> dict:
     """Crops (random with rng when training, centred otherwise; one offset for both images)
     and point sampling of a decoded frame -> tensors. Raises FewPointsError."""
-    sample: dict = {}
     crop = cfg.image.crop
     offsets = None
+    crops = {}
     for key in ("image", "depth_image"):
         if key in dec:
             img = dec[key]
             if offsets is None or img.shape[:2] != dec.get("image", img).shape[:2]:
                 offsets = crop_offsets(img.shape[0], img.shape[1], crop, rng if train else None)
             y, x = offsets
-            sample[key] = to_normalized_tensor(img[y : y + crop, x : x + crop], cfg.image)
-    few = False
+            crops[key] = img[y : y + crop, x : x + crop]
+    few, pts = False, None
     if "points" in dec:
         pts, few = sample_points(dec["points"], cfg.sampling, rng)
+    if train and "image" in crops:  # drawn after the crops and points: those stay what they are without it
+        crops["image"] = color_jitter(crops["image"], cfg.image.color_jitter, rng)
+    sample: dict = {key: to_normalized_tensor(c, cfg.image) for key, c in crops.items()}
+    if pts is not None:
         sample["points"] = torch.from_numpy(pts)
     sample["few_points"] = bool(few)
     return sample

@@ -28,12 +28,17 @@ class ImageConfig:
     std: tuple[float, float, float] = IMAGENET_STD
     jet_min_m: float = 0.5
     jet_max_m: float = 5.0
+    # training only: brightness, contrast and saturation each scaled by a factor drawn from
+    # [1 - s, 1 + s] (torchvision's ColorJitter(s, s, s), no hue); 0 = off (the paper's recipe)
+    color_jitter: float = 0.0
 
     def __post_init__(self):
         if self.crop < 16 or self.resize < self.crop:
             raise ConfigError(
                 f"expected crop >= 16 and resize >= crop, got resize={self.resize} crop={self.crop}"
             )
+        if not 0.0 <= self.color_jitter <= 1.0:
+            raise ConfigError(f"color_jitter {self.color_jitter}: expected a strength in [0, 1]")
 
     @classmethod
     def for_size(cls, size: int) -> ImageConfig:
@@ -69,6 +74,22 @@ def to_normalized_tensor(rgb: np.ndarray, cfg: ImageConfig) -> torch.Tensor:
     mean = torch.tensor(cfg.mean).view(3, 1, 1)
     std = torch.tensor(cfg.std).view(3, 1, 1)
     return (x - mean) / std
+
+
+def color_jitter(rgb: np.ndarray, strength: float, rng: np.random.Generator) -> np.ndarray:
+    """(H, W, 3) uint8 RGB with its brightness, contrast and saturation scaled, in that order,
+    by factors drawn uniformly from [1 - strength, 1 + strength] with `rng` (three draws):
+    torchvision's adjust_brightness / adjust_contrast / adjust_saturation on the uint8 image,
+    as ColorJitter(strength, strength, strength) does them, in a fixed order so that the draws
+    are a function of the generator alone. strength 0 returns the image unchanged, drawing nothing."""
+    if strength <= 0:
+        return rgb
+    from torchvision.transforms.v2 import functional as F
+
+    b, c, s = rng.uniform(max(0.0, 1.0 - strength), 1.0 + strength, 3)
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)
+    x = F.adjust_saturation(F.adjust_contrast(F.adjust_brightness(x, float(b)), float(c)), float(s))
+    return x.permute(1, 2, 0).numpy()
 
 
 def jet_depth(depth_m: np.ndarray, d_min: float = 0.5, d_max: float = 5.0) -> np.ndarray:

@@ -12,7 +12,8 @@ from fusionloc.data.pointcloud import SamplingConfig
 from fusionloc.data.poses import PoseNormalization, qexp
 from fusionloc.data.reader import SevenScenesReader
 from fusionloc.data.testing import write_box_dataset
-from fusionloc.data.transforms import ImageConfig
+from fusionloc.data.transforms import ImageConfig, color_jitter
+from fusionloc.errors import ConfigError
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +21,10 @@ def scene(tmp_path_factory):
     return write_box_dataset(tmp_path_factory.mktemp("ds") / "box", frames=6, width=96, height=72)
 
 
-def make(scene, inputs=("image", "depth_image", "points"), train=True, **kw):
+def make(scene, inputs=("image", "depth_image", "points"), train=True, jitter=0.0, **kw):
     r = SevenScenesReader(scene, "train")
-    cfg = DataConfig(image=ImageConfig.for_size(48), sampling=SamplingConfig(num_points=128), **kw)
+    image = ImageConfig(resize=55, crop=48, color_jitter=jitter)
+    cfg = DataConfig(image=image, sampling=SamplingConfig(num_points=128), **kw)
     norm = PoseNormalization.fit(r.poses[:, :3, 3])
     return PoseDataset(r, inputs, cfg, norm, train=train, seed=7)
 
@@ -75,3 +77,34 @@ def test_only_requested_inputs_are_decoded(scene):
 def test_data_config_round_trip():
     cfg = DataConfig(image=ImageConfig.for_size(64), register_depth=True)
     assert DataConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_color_jitter_scales_brightness_contrast_saturation_by_factors_in_range():
+    grey = np.full((8, 8, 3), 100, np.uint8)  # contrast and saturation leave a uniform grey as it is
+    outs = [color_jitter(grey, 0.4, np.random.default_rng(k)) for k in range(50)]
+    for k, o in enumerate(outs):
+        b = np.random.default_rng(k).uniform(0.6, 1.4, 3)[0]  # the first of its three draws is brightness
+        # within torchvision's uint8 rounding of each of the three steps
+        assert o.dtype == np.uint8 and np.all(np.abs(o.astype(float) - 100 * b) <= 3)
+    levels = [int(o[0, 0, 0]) for o in outs]
+    assert 57 <= min(levels) < 75 and 125 < max(levels) <= 143  # the whole range [0.6, 1.4] is drawn
+    colour = np.random.default_rng(0).integers(0, 256, (16, 16, 3), dtype=np.uint8)
+    rng = np.random.default_rng(3)
+    assert color_jitter(colour, 0.0, rng) is colour and rng.uniform() == np.random.default_rng(3).uniform()
+    a, b = (color_jitter(colour, 0.4, np.random.default_rng(9)) for _ in range(2))
+    assert np.array_equal(a, b) and not np.array_equal(a, colour)  # seeded, and it changes the image
+    with pytest.raises(ConfigError, match="color_jitter 1.5: expected a strength in"):
+        ImageConfig(color_jitter=1.5)
+
+
+def test_color_jitter_changes_only_training_colour_and_keeps_crops_and_points(scene):
+    plain, jit = make(scene), make(scene, jitter=0.5)
+    for i in range(len(plain)):
+        a, b = plain[i], jit[i]
+        assert torch.equal(a["points"], b["points"]) and torch.equal(a["depth_image"], b["depth_image"])
+        assert not torch.equal(a["image"], b["image"])
+    # the same crop: per channel, the jittered pixels are a monotone-ish function of the plain ones
+    a, b = plain[1]["image"][0].flatten(), jit[1]["image"][0].flatten()
+    assert np.corrcoef(a.numpy(), b.numpy())[0, 1] > 0.9
+    test_plain, test_jit = make(scene, train=False), make(scene, train=False, jitter=0.5)
+    assert torch.equal(test_plain[2]["image"], test_jit[2]["image"])  # never at test time

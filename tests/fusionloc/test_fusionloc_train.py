@@ -133,6 +133,16 @@ def test_a_run_resumes_only_with_its_own_schedule_and_a_cosine_run_only_to_its_l
     assert load_checkpoint(cos / "last.pt")["epoch"] == 1  # nothing was trained by the refused commands
 
 
+def test_color_jitter_is_recorded_and_kept_by_the_run(scene, tmp_path):
+    out = tmp_path / "jit"
+    args = ["train", "--data", str(scene), "--model", "fusionloc", "--no-progress", "--out", str(out), *TINY]
+    assert main([*args, "--epochs", "1", "--color-jitter", "0.4"]) == 0
+    assert json.loads((out / "config.json").read_text())["data_config"]["image"]["color_jitter"] == 0.4
+    assert load_checkpoint(out / "best.pt")["data_config"]["image"]["color_jitter"] == 0.4
+    assert main([*args, "--epochs", "2", "--resume"]) == 0  # a resumed run keeps its checkpoint's data options
+    assert load_checkpoint(out / "last.pt")["data_config"]["image"]["color_jitter"] == 0.4
+
+
 def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
     out = tmp_path / "ev"
     assert main(["eval", "--data", str(scene), "--checkpoint", str(run / "best.pt"),

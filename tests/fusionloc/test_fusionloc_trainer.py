@@ -168,6 +168,7 @@ def test_grad_scaler_state_is_saved_and_restored(scene, tmp_path, monkeypatch):
     ("--batch-size", "2.5", "expected an integer >= 1, got '2.5'"),
     ("--seed", "-1", "expected an integer >= 0, got '-1'"),
     ("--workers", "x", "expected an integer >= 0, got 'x'"),
+    ("--color-jitter", "1.5", "expected a number in [0, 1], got '1.5'"),
 ])
 def test_numeric_train_options_are_range_checked_at_parse_time(scene, tmp_path, capsys, flag,
                                                               value, expected):

@@ -94,9 +94,16 @@ def test_a_cosine_run_has_one_stop_whose_rate_reaches_zero_and_keeps_its_schedul
     assert lr[0] == pytest.approx(1e-3) and lr[-1] == pytest.approx(1e-3 * (1 + np.cos(np.pi * (e - 1) / e)) / 2)
     md = (out / "results.md").read_text()
     assert "falling to 0 over each run (cosine)" in md and f"| 0.02x ({row['steps']}), cosine |" in md
-    # the same folder with the constant schedule: refused, naming the run's config
+    # the same folder with the constant schedule, or with colour jitter: refused, naming the run's config
     assert rec.main(argv + ["--curve", "0.02", "--budgets", "0.03"]) == 2
     assert f"{run / 'config.json'}: lr_schedule is 'cosine'" in capsys.readouterr().err
+    assert rec.main(argv + ["--curve", "0.02", "--budgets", "0.02", "--lr-schedule", "cosine",
+                            "--color-jitter", "0.5"]) == 2
+    assert f"{run / 'config.json'}: color_jitter is 0, but this command asks for --color-jitter 0.5" in \
+        capsys.readouterr().err
+    jit = {**row, "color_jitter": 0.5}  # a jittered row is marked beside its schedule
+    assert rec._budget(jit) == f"0.02x ({row['steps']}), cosine, jitter 0.5"
+    assert rec._recipe_mark(row, ", ") == ", cosine"
 
 
 def test_selection_check_evaluates_every_epoch_and_compares_the_pick(tmp_path):
