@@ -45,6 +45,7 @@ not_in_nav: |
   real/*.md
   real/views/*.md
   real/views/compare/*.md
+  training/*.md
 
 validation:
   omitted_files: warn

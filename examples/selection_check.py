@@ -152,7 +152,7 @@ def plot(rows: list[dict], path: Path, args) -> None:
     ax.set_ylabel("median translation error (m)")
     ax.set_ylim(0, None)
     rate = "" if args.lr_schedule == "constant" else f", {args.lr_schedule} rate"
-    ax.set_title(f"{args.model}{rate}: every epoch's checkpoint on the test split (circled: best.pt)")
+    ax.set_title(f"{args.model}{rate}: every epoch's checkpoint on the test split (circled: best.pt)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
