@@ -139,6 +139,28 @@ def check_resumed_schedule(path: Path, ck: dict, cfg: TrainConfig) -> None:
                                  f"--epochs {cfg.epochs}; a cosine run resumes only to its own length")
 
 
+def _leaves(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_leaves(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def options_not_used_on_resume(ck: dict, cfg: TrainConfig) -> list[str]:
+    """The data and model options of this command that differ from the checkpoint's, as
+    'name run-value (asked asked-value)': a resumed run keeps its own (its weights and the epochs
+    already trained were made with them), so these are not used."""
+    notes = []
+    for part, asked in (("data_config", cfg.data_config.to_dict()), ("model_config", cfg.model_config.to_dict())):
+        had, now = _leaves(ck.get(part, {})), _leaves(asked)
+        notes += [f"{part}.{k} {had[k]!r} (asked {now[k]!r})" for k in sorted(had.keys() & now.keys())
+                  if had[k] != now[k]]
+    return notes
+
+
 def to_device(batch: dict, device: torch.device, inputs) -> dict:
     return {k: batch[k].to(device, non_blocking=True) for k in (*inputs, "target")}
 
@@ -223,6 +245,10 @@ class Trainer:
             if ck["model"] != cfg.model:
                 raise FusionlocError(f"{self.out / 'last.pt'} is of model {ck['model']!r}, not {cfg.model!r}")
             check_resumed_schedule(self.out / "last.pt", ck, cfg)
+            ignored = options_not_used_on_resume(ck, cfg)
+            if ignored:
+                log.warning("--resume: %s continues with the options it was trained with, not this command's: %s",
+                            self.out / "last.pt", "; ".join(ignored))
             cfg.model_config = ModelConfig.from_dict(ck["model_config"])
             cfg.data_config = DataConfig.from_dict(ck["data_config"])
             self.resume_ckpt = ck

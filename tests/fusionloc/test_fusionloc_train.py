@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import warnings
 
 import numpy as np
@@ -133,14 +134,23 @@ def test_a_run_resumes_only_with_its_own_schedule_and_a_cosine_run_only_to_its_l
     assert load_checkpoint(cos / "last.pt")["epoch"] == 1  # nothing was trained by the refused commands
 
 
-def test_color_jitter_is_recorded_and_kept_by_the_run(scene, tmp_path):
+def test_color_jitter_is_recorded_and_kept_by_the_run(scene, tmp_path, caplog):
     out = tmp_path / "jit"
     args = ["train", "--data", str(scene), "--model", "fusionloc", "--no-progress", "--out", str(out), *TINY]
     assert main([*args, "--epochs", "1", "--color-jitter", "0.4"]) == 0
     assert json.loads((out / "config.json").read_text())["data_config"]["image"]["color_jitter"] == 0.4
     assert load_checkpoint(out / "best.pt")["data_config"]["image"]["color_jitter"] == 0.4
-    assert main([*args, "--epochs", "2", "--resume"]) == 0  # a resumed run keeps its checkpoint's data options
+    with caplog.at_level(logging.WARNING, logger="fusionloc.training.train"):
+        assert main([*args, "--epochs", "2", "--resume", "--color-jitter", "0.2"]) == 0
+    # a resumed run keeps its checkpoint's data options, and says which of the command's it did not use
     assert load_checkpoint(out / "last.pt")["data_config"]["image"]["color_jitter"] == 0.4
+    said = [r.getMessage() for r in caplog.records if "--resume" in r.getMessage()]
+    assert len(said) == 1 and "data_config.image.color_jitter 0.4 (asked 0.2)" in said[0], said
+    assert "points" not in said[0]  # options given as trained are not named
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="fusionloc.training.train"):
+        assert main([*args, "--epochs", "3", "--resume", "--color-jitter", "0.4"]) == 0
+    assert not [r for r in caplog.records if "--resume" in r.getMessage()]
 
 
 def test_eval_files_and_predict_agrees(run, scene, tmp_path, capsys):
