@@ -129,6 +129,8 @@ def test_every_variant_takes_the_same_steps_and_twin_only_reads_no_real_training
     assert cfg["train_frames"] == 96 and cfg["val_frames"] == len(va)
     # selected on the real validation blocks (the link folder's test split), not on the reported test
     assert cfg["test_split_is_validation"] is True and cfg["model_selection_on_test"] is False
+    assert cfg["validation"]["test_split_is_validation"] is True  # and config.json's description says so
+    assert "not the frames the run is reported on" in cfg["validation"]["description"]
     m = json.loads((Path(rows[("twin", float(budget))]["run"]) / "eval_test" / "metrics.json").read_text())
     assert m["model_selection_on_test"] is False
     for r in rows.values():  # every variant is tested on the recording's own test split
