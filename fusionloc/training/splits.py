@@ -179,18 +179,22 @@ def split_heldout(reader: SevenScenesReader, fraction: float, blocks: int = VAL_
 
 
 def validation_split(reader: SevenScenesReader, val_split: str, fraction: float,
-                     max_train: int | None, max_val: int | None
+                     max_train: int | None, max_val: int | None, test_is_validation: bool = False
                      ) -> tuple[list[int], list[int] | None, dict]:
     """(train indices, heldout val indices or None for the test split, description).
 
     The limits take evenly spaced frames after the split, so a held-out sequence is not thinned
-    before it is chosen."""
+    before it is chosen. test_is_validation: the dataset's test split holds held-out validation
+    frames, not the frames the run is reported on (TrainConfig.test_split_is_validation)."""
     if val_split not in VAL_SPLITS:
         raise ConfigError(f"unknown validation split {val_split!r}; expected one of {VAL_SPLITS}")
     all_idx = list(range(len(reader)))
     if val_split == "test":
-        return evenly_spaced(all_idx, max_train), None, {
-            "method": "test", "description": "the test split (best.pt is selected on the "
-                                             "frames it is then evaluated on)"}
+        info = ({"method": "test", "test_split_is_validation": True,
+                 "description": "the test split of --data, which holds held-out validation frames, "
+                                "not the frames the run is reported on"} if test_is_validation else
+                {"method": "test", "description": "the test split (best.pt is selected on the "
+                                                  "frames it is then evaluated on)"})
+        return evenly_spaced(all_idx, max_train), None, info
     train, val, info = split_heldout(reader, fraction)
     return evenly_spaced(train, max_train), evenly_spaced(val, max_val), info

@@ -260,11 +260,8 @@ class Trainer:
         cfg, dcfg = self.cfg, self.cfg.data_config
         reader = SevenScenesReader(cfg.data, "train", skip_bad=dcfg.skip_bad)
         tr, va, self.split_info = validation_split(reader, cfg.val_split, cfg.val_fraction,
-                                                   cfg.max_train_frames, cfg.max_val_frames)
-        if va is None and cfg.test_split_is_validation:
-            self.split_info = {"method": "test", "test_split_is_validation": True,
-                               "description": "the test split of --data, which holds held-out validation "
-                                              "frames, not the frames the run is reported on"}
+                                                   cfg.max_train_frames, cfg.max_val_frames,
+                                                   test_is_validation=cfg.test_split_is_validation)
         if va is None:
             val_reader = SevenScenesReader(cfg.data, "test", skip_bad=dcfg.skip_bad,
                                            max_frames=cfg.max_val_frames)
