@@ -14,8 +14,10 @@
    simloc/dataset/reconstruct.py SPIN_COUNT); the settings interleave within every repeat.
 6. `--parts stride`: CPU ms a frame of integration alone (one thread, frames decoded beforehand) with
    Open3D's depth_sampling_stride 4 (what simloc uses: the baseline), 8 and 16 (the pixels that decide
-   which volume units a frame touches), interleaved in every repeat, and how far each mesh is from
-   the baseline's (share of vertices more than 1 cm from the other mesh, both ways).
+   which volume units a frame touches) and volume units of 16 voxels a side (simloc's) and 8, every
+   pair interleaved in every repeat; how far each mesh is from the baseline's (share of vertices more
+   than 1 cm from the other mesh, both ways); and the frames/s one core gives with the frame's
+   decoding (measured once) added.
 Each figure is the median of --repeats runs. The dataset is a `simloc render --scene room` at
 640x480 with kinect_v1 (rendered first into a temporary folder unless --data is given).
 
@@ -165,12 +167,18 @@ def rotate_per_frame(to_depth, depth, color):
     return np.where(inside, depth, 0.0).astype(np.float32), out
 
 
-STRIDES = (4, 8, 16)  # depth_sampling_stride: the first is simloc's (the baseline)
+# (volume_unit_resolution, depth_sampling_stride): the first is simloc's (the baseline)
+UNIT_STRIDES = ((16, 4), (16, 8), (16, 16), (8, 4), (8, 8), (8, 16))
+
+
+def _key(unit: int, stride: int) -> str:
+    return f"{unit}/{stride}"
 
 
 def child_stride(data: str, frames: int, repeats: int) -> dict:
-    """--parts stride in this process (started with OMP_NUM_THREADS=1): CPU ms a frame per stride,
-    median of the repeats (strides interleaved), and each mesh's distance from the baseline's."""
+    """--parts stride in this process (started with OMP_NUM_THREADS=1): CPU ms a frame of decoding
+    (PNGs, colour carried into the depth camera) and, per (volume unit, stride), of integration and
+    meshing, median of the repeats (settings interleaved), and each mesh's distance from the baseline's."""
     import numpy as np
 
     from simloc.dataset.reconstruct import ColorToDepth, _load, fuse_frames, import_open3d, list_frames
@@ -179,21 +187,24 @@ def child_stride(data: str, frames: int, repeats: int) -> dict:
     o3d = import_open3d()
     rig = read_rig(data)
     to_depth = None if rig.registered else ColorToDepth(rig, rig.width, rig.height)
-    loaded = [_load(r, read_pose(r.pose_path), rig, to_depth) for r in list_frames(Path(data), "train", 1)[:frames]]
-    ms, meshes = {k: [] for k in STRIDES}, {}
+    refs = list_frames(Path(data), "train", 1)[:frames]
+    t0 = time.process_time()
+    loaded = [_load(r, read_pose(r.pose_path), rig, to_depth) for r in refs]
+    out = {"decode": {"cpu_ms": 1000 * (time.process_time() - t0) / len(refs)}}
+    ms, meshes = {c: [] for c in UNIT_STRIDES}, {}
     for _ in range(repeats):
-        for k in STRIDES:
+        for unit, stride in UNIT_STRIDES:
             t0 = time.process_time()
-            meshes[k], _ = fuse_frames(loaded, rig, 0.01, 0.04, 4.0, registered=True, depth_sampling_stride=k)
-            ms[k].append(1000 * (time.process_time() - t0) / len(loaded))  # meshing included: the same for all
-    base = o3d.geometry.PointCloud(meshes[STRIDES[0]].vertices)
-    out = {}
-    for k in STRIDES:
-        other = o3d.geometry.PointCloud(meshes[k].vertices)
+            meshes[unit, stride], _ = fuse_frames(loaded, rig, 0.01, 0.04, 4.0, registered=True,
+                                                  depth_sampling_stride=stride, volume_unit_resolution=unit)
+            ms[unit, stride].append(1000 * (time.process_time() - t0) / len(loaded))  # meshing included
+    base = o3d.geometry.PointCloud(meshes[UNIT_STRIDES[0]].vertices)
+    for c in UNIT_STRIDES:
+        other = o3d.geometry.PointCloud(meshes[c].vertices)
         far_new = float((np.asarray(other.compute_point_cloud_distance(base)) > 0.01).mean())
         far_base = float((np.asarray(base.compute_point_cloud_distance(other)) > 0.01).mean())
-        out[str(k)] = {"cpu_ms": statistics.median(ms[k]), "triangles": len(meshes[k].triangles),
-                       "far_from_baseline": far_new, "baseline_far_from_it": far_base}
+        out[_key(*c)] = {"cpu_ms": statistics.median(ms[c]), "triangles": len(meshes[c].triangles),
+                         "far_from_baseline": far_new, "baseline_far_from_it": far_base}
     return out
 
 
@@ -202,16 +213,18 @@ def stride_part(data: str, frames: int, repeats: int) -> dict:
     p = subprocess.run([sys.executable, __file__, "--child-stride", data, "--frames", str(frames), "--repeats",
                         str(repeats)], env=env, capture_output=True, text=True, check=True)
     res = json.loads(p.stdout.strip().splitlines()[-1])
-    base = res[str(STRIDES[0])]["cpu_ms"]
-    print("| depth_sampling_stride | CPU ms a frame (integrate + mesh) | vs baseline | triangles "
-          "| its vertices > 1 cm from the baseline mesh | baseline's > 1 cm from it |")
-    print("|---|---|---|---|---|---|")
+    decode = res.pop("decode")["cpu_ms"]
+    base = res[_key(*UNIT_STRIDES[0])]["cpu_ms"]
+    print("| volume unit (voxels) / depth_sampling_stride | CPU ms a frame (integrate + mesh) | vs baseline "
+          "| frames/s on one core with decoding | triangles | its vertices > 1 cm from the baseline mesh "
+          "| baseline's > 1 cm from it |")
+    print("|---|---|---|---|---|---|---|")
     for k, r in res.items():
-        print(f"| {k}{' (simloc, baseline)' if k == str(STRIDES[0]) else ''} | {r['cpu_ms']:.1f} | "
-              f"{base / r['cpu_ms']:.2f}x | {r['triangles']} | {100 * r['far_from_baseline']:.2f} % | "
-              f"{100 * r['baseline_far_from_it']:.2f} % |")
-    print(f"(median of {repeats}, {frames} frames, one thread)")
-    return {f"stride {k} cpu_ms": r["cpu_ms"] for k, r in res.items()}
+        print(f"| {k}{' (simloc, baseline)' if k == _key(*UNIT_STRIDES[0]) else ''} | {r['cpu_ms']:.1f} | "
+              f"{base / r['cpu_ms']:.2f}x | {1000 / (decode + r['cpu_ms']):.1f} | {r['triangles']} | "
+              f"{100 * r['far_from_baseline']:.2f} % | {100 * r['baseline_far_from_it']:.2f} % |")
+    print(f"(median of {repeats}, {frames} frames, one thread; decoding {decode:.1f} CPU ms a frame, once)")
+    return {"decode cpu_ms": decode, **{f"unit/stride {k} cpu_ms": r["cpu_ms"] for k, r in res.items()}}
 
 
 def colour_part(data: str, frames: int, repeats: int) -> dict:

@@ -294,14 +294,15 @@ def import_open3d():
 
 
 def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_depth: float, progress=None,
-                registered: bool = False, depth_sampling_stride: int = 4):
+                registered: bool = False, depth_sampling_stride: int = 4, volume_unit_resolution: int = 16):
     """TSDF-fuse (depth, colour, T_world_cam) triples; returns (open3d TriangleMesh, frames with valid depth).
 
     frames: iterable of (depth (H, W) float32 metres, colour (h, w, 3) uint8, (4, 4) T_world_cam);
     registered: the colour is already the depth camera's (ColorToDepth applied, e.g. by _load);
     progress: called once per frame; depth_sampling_stride: Open3D's, every how many pixels decide
-    which volume units a frame touches (4, Open3D's default, is what `simloc reconstruct` uses;
-    benchmarks/reconstruct.py --parts stride measures others).
+    which volume units a frame touches (4, Open3D's default, is what `simloc reconstruct` uses);
+    volume_unit_resolution: voxels along a volume unit's side (16, Open3D's default and simloc's;
+    benchmarks/reconstruct.py --parts stride measures other strides and units).
     """
     import_open3d()
     import open3d as o3d
@@ -309,6 +310,7 @@ def fuse_frames(frames, rig: CameraRig, voxel_size: float, trunc: float, max_dep
     integ = o3d.pipelines.integration
     vol = integ.ScalableTSDFVolume(voxel_length=float(voxel_size), sdf_trunc=float(trunc),
                                    color_type=integ.TSDFVolumeColorType.RGB8,
+                                   volume_unit_resolution=int(volume_unit_resolution),
                                    depth_sampling_stride=int(depth_sampling_stride))
     d = rig.depth  # Open3D's pixel centres are at integer coordinates
     K = o3d.camera.PinholeCameraIntrinsic(rig.width, rig.height, d.fx, d.fy, d.cx - 0.5, d.cy - 0.5)

@@ -135,6 +135,28 @@ def test_fusion_lies_on_the_true_surfaces_with_their_colours(box_twin):
     np.testing.assert_allclose(tj["bounds"], [mesh.vertices.min(0), mesh.vertices.max(0)], atol=1e-5)
 
 
+def test_volume_units_of_8_voxels_fuse_the_same_surfaces(box_twin):
+    """fuse_frames' volume_unit_resolution (benchmarks/reconstruct.py --parts stride measures 8 against
+    simloc's 16): the surfaces stay on the true walls and within a voxel of the default's."""
+    from simloc.dataset.reconstruct import _load, fuse_frames, list_frames
+    from simloc.format import read_rig
+
+    root, _, _ = box_twin
+    rig = read_rig(root)
+    to_depth = None if rig.registered else ColorToDepth(rig, rig.width, rig.height)
+    frames = [_load(r, read_pose(r.pose_path), rig, to_depth) for r in list_frames(root, "train", 1)[:12]]
+    verts = {}
+    for unit in (16, 8):
+        mesh, n = fuse_frames(frames, rig, 0.02, 0.08, 4.0, registered=True, volume_unit_resolution=unit)
+        verts[unit] = np.asarray(mesh.vertices)
+        assert n == len(frames) and len(verts[unit]) > 1000
+        assert np.median(plane_distance(verts[unit])) < 0.01
+    from scipy.spatial import cKDTree
+
+    gap, _ = cKDTree(verts[16]).query(verts[8])
+    assert np.percentile(gap, 99) < 0.02, np.percentile(gap, 99)
+
+
 def test_decimation_keeps_surfaces_within_a_voxel(box_twin, tmp_path):
     root, ply, info = box_twin
     budget = info["fused_triangles"] // 5
