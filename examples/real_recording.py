@@ -632,6 +632,11 @@ def _validation_curve(run: Path, key: str) -> tuple[list[int], list[float]]:
 VARIANT_COLOURS = {"real": "tab:blue", "real+twin": "tab:orange", "twin": "tab:green", "twin-then-real": "tab:red"}
 
 
+def _whisker(mean: float, half: float, share: bool) -> list[list[float]]:
+    """errorbar's (below, above) for mean +- half, cut at 0 (an error, a share) and at 1 (a share)."""
+    return [[min(half, mean)], [min(half, 1.0 - mean) if share else half]]
+
+
 def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     """best.pt per variant, model and budget: seeds as dots, mean and 95 % interval as bar and
     whiskers (one colour per variant); the floor dashed; the share within 5 cm / 5 deg after ICP
@@ -651,12 +656,14 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
                   + _recipe_mark(r, "\n")  # its own line: the budget line is as wide as a bar
-                  + (f"\ns{r['session']}" if r.get("session") is not None else "") for r in recs]
+                  + (f"\ns{r['session']}" if r.get("session") is not None else "")
+                  + (", " if r.get("session") is not None else "\n") + f"n {r[f'{key}_n']}" for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
             ax.bar(i, r[key], width=0.6, color=colour, alpha=0.35)
             if np.isfinite(r[f"{key}_ci95"]):
-                ax.errorbar(i, r[key], yerr=r[f"{key}_ci95"], color="k", capsize=4, ls="none")
+                ax.errorbar(i, r[key], yerr=_whisker(r[key], r[f"{key}_ci95"], key != "best_median_translation_m"),
+                            color="k", capsize=4, ls="none")
             v = [x[key] for x in rows if x["model"] == r["model"] and variant_of(x) == r["variant"]
                  and abs(x["multiple"] - r["multiple"]) < 1e-9 and x.get(key) is not None
                  and x.get("session") == r.get("session")]
@@ -669,17 +676,17 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
             top = max([floor] + [x[key] for x in rows if x.get(key) is not None]
                       + [r[key] + r[f"{key}_ci95"] for r in recs if np.isfinite(r[f"{key}_ci95"])])
             ax.set_ylim(0, 1.3 * top)  # headroom: the legend sits above the bars
-        else:  # a share: the axis to 1, or to the top of a wider interval
-            ax.set_ylim(0, 1.2 * max([1.0] + [r[key] + r[f"{key}_ci95"] for r in recs
-                                              if np.isfinite(r[f"{key}_ci95"])]))
+        else:  # a share: whiskers end at 1; headroom for the legend
+            ax.set_ylim(0, 1.2)
         ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=2)
         ax.set_xlim(-0.7, len(recs) - 0.3)
         ax.set_xticks(range(len(recs)), labels, fontsize=7)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle(f"best.pt (selected on held-out training frames) on the test split, {rows[-1]['test_frames']} frames\n"
-                 "bar: mean over seeds, whiskers: 95 % interval (Student t), dots: one seed each; "
-                 "budget: multiple of the demo's steps (optimisation steps); s: session", fontsize=9)
+                 "bar: mean over seeds, whiskers: 95 % interval (Student t; a share's cut at 0 and 1), "
+                 "dots: one seed each, n: seeds; budget: multiple of the demo's steps (optimisation steps); "
+                 "s: session", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)

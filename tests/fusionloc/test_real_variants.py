@@ -178,6 +178,17 @@ def test_paired_changes_are_the_seeds_differences(rec):
         rec.verdict(-0.05, 0.1) == "no difference"
 
 
+@pytest.mark.parametrize("mean, half, share, expected", [
+    (0.97, 0.10, True, (0.10, 0.03)),  # a share's whisker ends at 1
+    (0.04, 0.10, True, (0.04, 0.10)),  # and at 0
+    (0.30, 0.50, False, (0.30, 0.50)),  # an error's at 0 only
+    (0.50, 0.20, True, (0.20, 0.20)),  # inside [0, 1]: the interval as it is
+])
+def test_results_figure_whiskers_stay_where_the_measure_can_be(rec, mean, half, share, expected):
+    (below,), (above,) = rec._whisker(mean, half, share)
+    assert (below, above) == pytest.approx(expected)
+
+
 @pytest.mark.parametrize("extra, match", [
     (["--variants", "twin"], "--views DIR"),
     (["--variants", "real,sim"], "unknown 'sim'"),
