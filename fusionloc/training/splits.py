@@ -190,11 +190,10 @@ def validation_split(reader: SevenScenesReader, val_split: str, fraction: float,
         raise ConfigError(f"unknown validation split {val_split!r}; expected one of {VAL_SPLITS}")
     all_idx = list(range(len(reader)))
     if val_split == "test":
-        info = ({"method": "test", "test_split_is_validation": True,
-                 "description": "the test split of --data, which holds held-out validation frames, "
-                                "not the frames the run is reported on"} if test_is_validation else
-                {"method": "test", "description": "the test split (best.pt is selected on the "
-                                                  "frames it is then evaluated on)"})
-        return evenly_spaced(all_idx, max_train), None, info
+        description = ("the test split of --data, which holds held-out validation frames, not the frames "
+                       "the run is reported on" if test_is_validation else
+                       "the test split (best.pt is selected on the frames it is then evaluated on)")
+        flag = {"test_split_is_validation": True} if test_is_validation else {}
+        return evenly_spaced(all_idx, max_train), None, {"method": "test", **flag, "description": description}
     train, val, info = split_heldout(reader, fraction)
     return evenly_spaced(train, max_train), evenly_spaced(val, max_val), info

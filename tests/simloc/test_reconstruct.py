@@ -15,13 +15,23 @@ import time
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from fusionloc.data.testing import _TINTS, box_planes, render_box_frame, write_box_dataset
-from simloc.dataset.reconstruct import ColorToDepth, ReconstructConfig, prefetch, reconstruct
+from simloc.dataset.reconstruct import (
+    ColorToDepth,
+    ReconstructConfig,
+    _load,
+    fuse_frames,
+    list_frames,
+    prefetch,
+    reconstruct,
+)
 from simloc.format import (
     CameraRig,
     PinholeIntrinsics,
     read_pose,
+    read_rig,
     seven_scenes_T_color_depth,
     write_camera_json,
     write_color_png,
@@ -138,9 +148,6 @@ def test_fusion_lies_on_the_true_surfaces_with_their_colours(box_twin):
 def test_volume_units_of_8_voxels_fuse_the_same_surfaces(box_twin):
     """fuse_frames' volume_unit_resolution (benchmarks/reconstruct.py --parts stride measures 8 against
     simloc's 16): the surfaces stay on the true walls and within a voxel of the default's."""
-    from simloc.dataset.reconstruct import _load, fuse_frames, list_frames
-    from simloc.format import read_rig
-
     root, _, _ = box_twin
     rig = read_rig(root)
     to_depth = None if rig.registered else ColorToDepth(rig, rig.width, rig.height)
@@ -151,8 +158,6 @@ def test_volume_units_of_8_voxels_fuse_the_same_surfaces(box_twin):
         verts[unit] = np.asarray(mesh.vertices)
         assert n == len(frames) and len(verts[unit]) > 1000
         assert np.median(plane_distance(verts[unit])) < 0.01
-    from scipy.spatial import cKDTree
-
     gap, _ = cKDTree(verts[16]).query(verts[8])
     assert np.percentile(gap, 99) < 0.02, np.percentile(gap, 99)
 
