@@ -656,8 +656,8 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
     for ax, (key, title, recs) in zip(axes[:, 0], panels):
         labels = [f"{r['model'].replace('_', ' ')}\n{r['variant']}\n{r['multiple']:g}x ({int(r['steps'])})"
                   + _recipe_mark(r, "\n")  # its own line: the budget line is as wide as a bar
-                  + (f"\ns{r['session']}" if r.get("session") is not None else "")
-                  + (", " if r.get("session") is not None else "\n") + f"n {r[f'{key}_n']}" for r in recs]
+                  + (f"\ns{r['session']}, " if r.get("session") is not None else "\n") + f"n {r[f'{key}_n']}"
+                  for r in recs]
         for i, r in enumerate(recs):
             colour = VARIANT_COLOURS.get(r["variant"], "tab:grey")
             ax.bar(i, r[key], width=0.6, color=colour, alpha=0.35)
@@ -683,7 +683,8 @@ def plot_results(summary: list[dict], rows: list[dict], path: Path) -> None:
         ax.set_xticks(range(len(recs)), labels, fontsize=7)
         ax.set_ylabel(title)
         ax.grid(axis="y", alpha=0.3)
-    fig.suptitle(f"best.pt (selected on held-out training frames) on the test split, {rows[-1]['test_frames']} frames\n"
+    fig.suptitle(f"best.pt (selected on held-out training frames) on the test split of --data, "
+                 f"{rows[-1]['test_frames']} frames (no real frame outside --data read)\n"
                  "bar: mean over seeds, whiskers: 95 % interval (Student t; a share's cut at 0 and 1), "
                  "dots: one seed each, n: seeds; budget: multiple of the demo's steps (optimisation steps); "
                  "s: session", fontsize=9)
